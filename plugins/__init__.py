@@ -1,0 +1,1 @@
+"""Built-in plugins, loaded through the ``vln`` entry-point group like any third-party package."""

@@ -1,0 +1,1 @@
+"""Environment plugins; each subpackage registers itself through its own entry point."""
