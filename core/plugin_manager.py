@@ -3,13 +3,16 @@
 Built-ins are entry points of the ``vln`` distribution itself and come through the same path as
 third-party packages. ``VLN_LOAD_PLUGINS`` (comma-separated distribution names; empty = none)
 restricts which third-party distributions load; ``VLN_DISABLE_PLUGIN_AUTOLOAD=1`` loads none of
-them unless named in ``VLN_LOAD_PLUGINS``. Loading is idempotent so Hydra launcher workers can call
+them unless named in ``VLN_LOAD_PLUGINS``. ``VLN_PLUGINS`` (comma-separated module names, like
+pytest's ``PYTEST_PLUGINS``) registers modules that are not installed packages — it reaches Hydra
+launcher workers through the environment. Loading is idempotent so Hydra launcher workers can call
 ``load()`` again.
 """
 
 from __future__ import annotations
 
 import dataclasses
+import importlib
 import os
 from importlib import metadata
 from types import ModuleType
@@ -58,9 +61,24 @@ def plugin_manager() -> pluggy.PluginManager:
                 raise UserError(f"plugin {plugin_name} ({ep.value}) failed to import: {exc}") from exc
             pm.register(module, name=plugin_name)
             _distributions[plugin_name] = (dist, ep.dist.version if ep.dist is not None else "")
-        pm.check_pending()
+        for module_name in filter(None, (m.strip() for m in os.environ.get("VLN_PLUGINS", "").split(","))):
+            if pm.get_plugin(module_name) is None:
+                try:
+                    pm.register(importlib.import_module(module_name), name=module_name)
+                except ImportError as exc:
+                    raise UserError(f"VLN_PLUGINS: cannot import {module_name}: {exc}") from exc
+                _distributions[module_name] = ("VLN_PLUGINS", "")
+        _check_pending(pm)
         _pm = pm
     return _pm
+
+
+def _check_pending(pm: pluggy.PluginManager) -> None:
+    """A misspelled hook name would otherwise be ignored silently."""
+    try:
+        pm.check_pending()
+    except pluggy.PluginValidationError as exc:
+        raise UserError(f"plugin {exc.plugin!r}: {exc}") from None
 
 
 def register_plugin(plugin: ModuleType | object, name: str, distribution: str = "local",
@@ -68,7 +86,11 @@ def register_plugin(plugin: ModuleType | object, name: str, distribution: str = 
     """Register an in-process plugin (tests, notebooks) and rebuild the registry."""
     pm = plugin_manager()
     pm.register(plugin, name=name)
-    pm.check_pending()
+    try:
+        _check_pending(pm)
+    except UserError:
+        pm.unregister(plugin)
+        raise
     _distributions[name] = (distribution, version)
     reset_registry()
 
