@@ -19,8 +19,8 @@ resume: false              # continue the latest checkpoint of this run dir
 keep_checkpoints: 2
 aux_fusion: attention      # attention: per-task beliefs fused by attention; shared: the policy's belief
 experiment_name: null
-data_dir: ${oc.env:VLN_DATA_DIR,~/.cache/vln/data}
-cache_dir: ${oc.env:VLN_CACHE_DIR,~/.cache/vln/cache}
+data_dir: ${oc.env:VLN_DATA_DIR,'~/.cache/vln/data'}
+cache_dir: ${oc.env:VLN_CACHE_DIR,'~/.cache/vln/cache'}
 
 eval:
   splits: null             # null = the benchmark's eval splits
