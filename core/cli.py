@@ -56,7 +56,8 @@ def _task(cfg: Any) -> Any:
     hc = HydraConfig.get()
     multirun = hc.mode == RunMode.MULTIRUN
     info = {"overrides": list(hc.overrides.task), "override_dirname": hc.job.override_dirname,
-            "sweep_dir": hc.sweep.dir if multirun else None, "job_num": hc.job.num}
+            "sweep_dir": hc.sweep.dir if multirun else None, "job_num": hc.job.num,
+            "experiment": hc.runtime.choices.get("experiment")}
     try:
         return experiment.run(cfg, Path(hc.runtime.output_dir), info)
     except Exception as exc:

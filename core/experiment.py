@@ -55,7 +55,7 @@ class MultiLogger:
             lg.finish()
 
 
-def choices(cfg: DictConfig) -> dict[str, Any]:
+def choices(cfg: DictConfig, experiment: str | None = None) -> dict[str, Any]:
     """The composed option of each group, as a reader of the results table names the row."""
     out: dict[str, Any] = {}
     for group in ("env", "encoder", "visual", "policy", "trainer"):
@@ -63,7 +63,7 @@ def choices(cfg: DictConfig) -> dict[str, Any]:
         out[group] = node.name if node is not None else None
     out["aux"] = sorted(cfg.get("aux") or {})
     out["logger"] = sorted(cfg.get("logger") or {})
-    out["experiment"] = cfg.get("experiment_name")
+    out["experiment"] = cfg.get("experiment_name") or experiment
     return out
 
 
@@ -79,7 +79,7 @@ def run(cfg: DictConfig, run_dir: Path, hydra_info: dict[str, Any] | None = None
     started = time.time()
     record: dict[str, Any] = {
         "status": "running",
-        "choices": choices(cfg),
+        "choices": choices(cfg, hydra_info.get("experiment")),
         "overrides": list(hydra_info.get("overrides", [])),
         "seed": int(cfg.seed),
     }
