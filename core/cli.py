@@ -12,6 +12,7 @@ import json
 import logging
 import os
 import sys
+import tempfile
 from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
@@ -50,16 +51,20 @@ def _task(cfg: Any) -> Any:
     from hydra.core.hydra_config import HydraConfig
     from hydra.types import RunMode
 
-    from vln import experiment, plugin_manager
+    from vln import experiment, plugin_manager, preemption
 
     plugin_manager.load()  # idempotent; launcher workers start with an empty registry
     hc = HydraConfig.get()
     multirun = hc.mode == RunMode.MULTIRUN
     info = {"overrides": list(hc.overrides.task), "override_dirname": hc.job.override_dirname,
-            "sweep_dir": hc.sweep.dir if multirun else None, "job_num": hc.job.num,
+            "sweep_dir": hc.sweep.dir if multirun else None, "job_num": hc.job.num if multirun else None,
             "experiment": hc.runtime.choices.get("experiment")}
     try:
         return experiment.run(cfg, Path(hc.runtime.output_dir), info)
+    except preemption.Preempted as exc:  # checkpoint saved, results.json says "preempted"
+        log.warning("%s; continue with resume=true hydra.run.dir=%s", exc, hc.runtime.output_dir)
+        preemption.hand_over()  # inside a submitit job: its handler requeues the job and exits
+        return {"status": "preempted"}
     except Exception as exc:
         if _debug():
             raise
@@ -72,10 +77,11 @@ def _task(cfg: Any) -> Any:
         _fail(f"{type(exc).__name__}: {exc} (traceback in {hc.runtime.output_dir}/results.json)")
 
 
-def _validate(overrides: list[str]) -> None:
+def _validate(overrides: list[str]) -> Any:
     """Compose once before Hydra does, to turn composition errors into one line and exit code 2.
 
-    Sweep overrides are checked on their first value (a glob is left to Hydra).
+    Sweep overrides are checked on their first value (a glob is left to Hydra). Returns the
+    composed config (with ``hydra``), or None if its run dir cannot be resolved before Hydra runs.
     """
     from hydra import compose, initialize_config_module
     from hydra.core.override_parser.overrides_parser import OverridesParser
@@ -90,8 +96,6 @@ def _validate(overrides: list[str]) -> None:
         _fail(f"bad override: {str(exc).splitlines()[0]}")
     checked = []
     for override in parsed:
-        if override.is_hydra_override():
-            continue
         if override.value_type == ValueType.GLOB_CHOICE_SWEEP:
             continue
         if override.is_sweep_override():
@@ -116,21 +120,26 @@ def _validate(overrides: list[str]) -> None:
     try:
         out = Path(str(composed.hydra.run.dir))
     except OmegaConfBaseException:
-        return
+        return None
     existing = next(p for p in [out, *out.parents] if p.exists())
-    if not os.access(existing, os.W_OK) or not existing.is_dir():
-        _fail(f"output dir {out} is not writable ({existing})")
+    try:  # a real write: os.access says yes to root even where nothing can be created (/proc)
+        with tempfile.TemporaryFile(dir=existing):
+            pass
+    except OSError as exc:
+        _fail(f"output dir {out} is not writable ({existing}: {exc.strerror})")
+    return composed
 
 
 def _hydra(argv: list[str], prog: str) -> None:
     import hydra
 
-    from vln import plugin_manager
+    from vln import distributed, plugin_manager
 
     plugin_manager.load()
     if not any(a in {"--help", "-h", "--hydra-help", "--info", "--version"} or a.startswith("--cfg")
                or a in {"-c"} for a in argv):
-        _validate(argv)
+        composed = _validate(argv)
+        argv = [*argv, *distributed.output_dir_overrides(composed)]  # torchrun: rank 0's run dir
     main = hydra.main(version_base="1.3", config_path=f"pkg://{CONFIG_MODULE}", config_name="config")(_task)
     sys.argv = [prog, *argv]
     main()

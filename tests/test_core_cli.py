@@ -50,7 +50,8 @@ def test_same_seed_same_metrics(toy, vln_cli, tmp_path):
     ],
 )
 def test_bad_input_is_one_line_and_exit_code_2(toy, vln_cli, args, message):
-    result = vln_cli("run", *TOY, *args)
+    keys = {a.split("=")[0] for a in args}
+    result = vln_cli("run", *(a for a in TOY if a.lstrip("~").split("=")[0] not in keys), *args)
     assert result.returncode == 2, result.stdout + result.stderr
     errors = [line for line in result.stderr.splitlines() if line.startswith("vln: error:")]
     assert len(errors) == 1 and message in errors[0], result.stderr
@@ -75,7 +76,9 @@ def test_eval_reuses_the_checkpoint_config_without_training(toy, vln_cli, tmp_pa
     assert result.returncode == 0, result.stderr
     evaluated = json.loads((tmp_path / "ev/results.json").read_text())
     assert evaluated["splits"] == trained["splits"]
-    assert not (tmp_path / "ev/metrics.jsonl").exists()  # no training happened
+    logged = (tmp_path / "ev/metrics.jsonl").read_text()
+    assert "loss/task" not in logged and "eval/val/sr" in logged  # evaluated, not trained
+    assert not (tmp_path / "ev/checkpoints").exists()
 
 
 @pytest.mark.parametrize("launcher", ["basic", "joblib"])
@@ -85,8 +88,9 @@ def test_multirun_with_a_failing_job(toy, vln_cli, tmp_path, launcher):
     assert result.returncode == 2, result.stderr
     summary = json.loads((tmp_path / "sweep/summary.json").read_text())
     assert summary["num_jobs"] == 2 and summary["num_failed"] == 1
-    statuses = {tuple(j["overrides"]): j["status"] for j in summary["jobs"]}
-    assert statuses[("env.fail=false",)] == "ok" and statuses[("env.fail=true",)] == "failed"
+    statuses = {next(o for o in j["overrides"] if o.startswith("env.fail")): j["status"]
+                for j in summary["jobs"]}
+    assert statuses == {"env.fail=False": "ok", "env.fail=True": "failed"}
     failed = next(j for j in summary["jobs"] if j["status"] == "failed")
     assert "asked to fail" in failed["error"]
 

@@ -1,0 +1,127 @@
+"""The gymnasium env: checker, vector envs, episode cycling, expert/STOP agents, registration."""
+
+from __future__ import annotations
+
+import gymnasium
+import numpy as np
+import pytest
+from gymnasium.utils.env_checker import check_env
+from sim_helpers import simple_room_dataset
+
+from vln.plugins.envs.vlnce import VLNCEConfig, make_benchmark, register_envs
+from vln.plugins.envs.vlnce.benchmark import VLNCEBenchmark
+from vln.plugins.envs.vlnce.config import SimSettings
+from vln.plugins.envs.vlnce.env import ENV_ID, VLNCEEnv
+
+SMALL = SimSettings.from_preset("r2r", rgb_size=(32, 32), depth_size=(24, 24))
+
+
+@pytest.fixture(scope="module")
+def bench(tmp_path_factory):
+    splits = {"train": 5, "val_seen": 4}
+    episodes_dir, scenes_dir = simple_room_dataset(tmp_path_factory.mktemp("r2r"), splits)
+    return VLNCEBenchmark(episodes_dir, scenes_dir, settings=SMALL, eval_splits=("val_seen",))
+
+
+def _play(env, policy, seed=None):
+    obs, info = env.reset(seed=seed)
+    while True:
+        obs, reward, terminated, truncated, info = env.step(policy(info))
+        if terminated or truncated:
+            return info
+
+
+def test_check_env_and_observation_contract(bench):
+    env = bench.make_env("train", render_mode="rgb_array")
+    check_env(env, skip_render_check=False)
+    obs, info = env.reset(seed=3)
+    assert obs["rgb"].shape == (32, 32, 3) and obs["rgb"].dtype == np.uint8
+    assert obs["depth"].shape == (24, 24, 1) and obs["depth"].dtype == np.float32
+    assert obs["instruction"] == bench.episodes("train")[0].instruction
+    assert set(info) == {"expert_action", "geodesic_distance", "episode_id", "instruction_id"}
+    top = env.render()
+    assert top.dtype == np.uint8 and top.ndim == 3 and top.shape[2] == 3
+
+
+def test_expert_succeeds_and_stop_fails(bench):
+    env = bench.make_env("val_seen")
+    for ep in bench.episodes("val_seen"):
+        info = _play(env, lambda i: i["expert_action"])
+        assert info["episode_id"] == ep.episode_id
+        m = info["metrics"]
+        assert m["sr"] == 1.0 and m["spl"] > 0.8 and m["ndtw"] > 0.8 and m["ne"] <= 0.5
+        assert len(info["path"]) == info["steps"] + 1
+    far = [ep for ep in bench.episodes("train") if ep.geodesic_distance > 3.0]
+    assert far
+    stop = bench.make_env("train")
+    for ep in far:
+        index = bench.episodes("train").index(ep)
+        stop.reset(options={"episode_index": index})
+        *_, terminated, _, info = stop.step(0)
+        assert terminated and info["metrics"]["sr"] == 0.0 and info["episode_id"] == ep.episode_id
+
+
+def test_truncation_at_max_steps(bench):
+    settings = SimSettings.from_preset("r2r", rgb_size=(8, 8), depth_size=(8, 8), max_steps=7)
+    env = VLNCEEnv(bench.episodes("train"), settings)
+    info = _play(env, lambda i: 2)  # turn forever
+    assert info["steps"] == 7 and info["metrics"]["sr"] == 0.0 and info["metrics"]["pl"] == 0.0
+
+
+def test_cycling_sharding_and_seeds(bench):
+    ids = [e.episode_id for e in bench.episodes("train")]
+    env = bench.make_env("train", rank=1, world=2)
+    seen = [env.reset(seed=0)[1]["episode_id"]] + [env.reset()[1]["episode_id"] for _ in range(3)]
+    assert seen == [ids[1], ids[3], ids[1], ids[3]]
+    shuffled = bench.make_env("train", seed=5, shuffle=True)
+    first = [shuffled.reset(seed=5)[1]["episode_id"]] + [shuffled.reset()[1]["episode_id"] for _ in range(4)]
+    assert sorted(first) == sorted(ids)
+    again = [shuffled.reset(seed=5)[1]["episode_id"]] + [shuffled.reset()[1]["episode_id"] for _ in range(4)]
+    assert again == first
+
+
+@pytest.mark.parametrize("vector", ["sync", "async"])
+def test_vector_envs_batch_the_instruction(bench, vector):
+    fns = [lambda r=r: bench.make_env("train", rank=r, world=2) for r in range(2)]
+    # gymnasium 1.4's shared-memory path returns Text observations as blank strings (the workers'
+    # writes never show up), so instructions only survive AsyncVectorEnv with shared_memory=False.
+    if vector == "sync":
+        envs = gymnasium.vector.SyncVectorEnv(fns)
+    else:
+        envs = gymnasium.vector.AsyncVectorEnv(fns, shared_memory=False)
+    try:
+        obs, infos = envs.reset(seed=0)
+        assert obs["rgb"].shape == (2, 32, 32, 3) and obs["depth"].shape == (2, 24, 24, 1)
+        assert isinstance(obs["instruction"], tuple) and len(obs["instruction"]) == 2
+        assert list(obs["instruction"]) == [e.instruction for e in bench.episodes("train")[:2]]
+        for _ in range(3):
+            obs, rewards, term, trunc, infos = envs.step(np.asarray(infos["expert_action"]))
+        assert infos["geodesic_distance"].shape == (2,)
+    finally:
+        envs.close()
+
+
+def test_gymnasium_make_and_plugin_registration(bench):
+    env = gymnasium.make(ENV_ID, episodes=bench.episodes("train"), settings=SMALL)
+    obs, _ = env.reset(seed=0)
+    assert obs["rgb"].shape == (32, 32, 3)
+    env = gymnasium.make(ENV_ID, episodes_dir=bench.episodes_dir, scenes_dir=bench.scenes_dir,
+                         split="val_seen", settings=SMALL)
+    assert env.reset(seed=0)[1]["episode_id"] == bench.episodes("val_seen")[0].episode_id
+
+    registered = {}
+    register_envs(lambda name, factory, config: registered.setdefault(name, (factory, config)))
+    factory, config = registered["vlnce"]
+    assert config is VLNCEConfig and factory is make_benchmark
+    from omegaconf import OmegaConf
+
+    cfg = OmegaConf.structured(VLNCEConfig(data_root=str(bench.episodes_dir.parent),
+                                           episodes_dir=bench.episodes_dir.name, scenes_dir="scenes",
+                                           resolution=16, eval_splits=["val_seen"]))
+    built = factory(cfg, seed=0, data_dir=bench.episodes_dir.parent)
+    assert built.settings.rgb_size == (16, 16) and built.settings.turn_angle == 15.0
+    assert built.make_env("val_seen").reset(seed=0)[0]["rgb"].shape == (16, 16, 3)
+    assert built.action_names == ("STOP", "MOVE_FORWARD", "TURN_LEFT", "TURN_RIGHT")
+    rxr = SimSettings.from_preset("rxr")
+    assert (rxr.rgb_size, rxr.hfov, rxr.turn_angle, rxr.allow_sliding, rxr.num_actions) == ((480, 640), 79.0,
+                                                                                            30.0, False, 6)
