@@ -27,7 +27,8 @@ def test_builtins_come_through_the_entry_point_group():
         ({"VLN_LOAD_PLUGINS": "vln-bow-encoder"}, "vln-bow-encoder", True),
         ({"VLN_LOAD_PLUGINS": "other"}, "vln-bow-encoder", False),
         ({"VLN_DISABLE_PLUGIN_AUTOLOAD": "1"}, "vln-bow-encoder", False),
-        ({"VLN_DISABLE_PLUGIN_AUTOLOAD": "1", "VLN_LOAD_PLUGINS": "vln-bow-encoder"}, "vln-bow-encoder", True),
+        ({"VLN_DISABLE_PLUGIN_AUTOLOAD": "1", "VLN_LOAD_PLUGINS": "vln-bow-encoder"}, "vln-bow-encoder",
+         True),
         ({"VLN_LOAD_PLUGINS": "", "VLN_DISABLE_PLUGIN_AUTOLOAD": "1"}, "vln", True),
     ],
 )
