@@ -8,6 +8,7 @@ defaults:
   - aux: []
   - trainer: dagger
   - logger: [local]
+  - profile: embedded      # the thesis experiments' sizes and data; inert for a plain run
   - experiment: null
 
 seed: 0
@@ -27,6 +28,13 @@ eval:
   num_envs: 1
   deterministic: true
   max_episodes: null
+
+# --- scale-out (vln.distributed, vln.preemption; owned by the scale-out developer) ---
+distributed:               # used when started as several processes (torchrun, submitit tasks_per_node)
+  backend: auto            # auto: nccl when device is cuda, else gloo
+  timeout_min: 30          # how long a collective waits for the slowest rank
+preemption:
+  signals: [SIGTERM, SIGUSR1]  # checkpoint and stop cleanly (+ submitit's USR2 inside a submitit job)
 
 hydra:
   job:

@@ -18,7 +18,7 @@ from typing import Any
 
 from omegaconf import DictConfig, OmegaConf
 
-from vln import plugin_manager
+from vln import distributed, plugin_manager, preemption
 from vln.checkpoints import CheckpointManager
 from vln.errors import UserError
 from vln.interfaces import TrainContext
@@ -76,6 +76,9 @@ def run(cfg: DictConfig, run_dir: Path, hydra_info: dict[str, Any] | None = None
     hydra_info = hydra_info or {}
     run_dir = Path(run_dir)
     run_dir.mkdir(parents=True, exist_ok=True)
+    distributed.init(cfg)  # torchrun / multi-task submitit: join the group; rank 0 writes the files
+    preemption.install_from(cfg)
+    main = distributed.is_main()
     started = time.time()
     record: dict[str, Any] = {
         "status": "running",
@@ -83,28 +86,31 @@ def run(cfg: DictConfig, run_dir: Path, hydra_info: dict[str, Any] | None = None
         "overrides": list(hydra_info.get("overrides", [])),
         "seed": int(cfg.seed),
     }
-    atomic_write_json(run_dir / RESULTS, record)
+    if main:
+        atomic_write_json(run_dir / RESULTS, record)
     registry = plugin_manager.load()
     container = OmegaConf.to_container(cfg, resolve=True)
     loggers = MultiLogger(
         registry.get("loggers", cfg.logger[name].name).build(
             cfg.logger[name], run_dir=run_dir, config=container, choices=record["choices"], hydra=hydra_info
         )
-        for name in (cfg.get("logger") or {})
+        for name in ((cfg.get("logger") or {}) if main else {})
     )
     try:
         loggers.log_config(container)
         record.update(_run(cfg, run_dir, loggers))
         record["status"] = "ok"
     except BaseException as exc:
-        record["status"] = "failed"
+        record["status"] = "preempted" if isinstance(exc, preemption.Preempted) else "failed"
         record["error"] = f"{type(exc).__name__}: {exc}"
-        if not isinstance(exc, UserError):
+        if not isinstance(exc, (UserError, preemption.Preempted)):
             record["traceback"] = traceback.format_exc()
         raise
     finally:
+        preemption.uninstall()
         record["wall_time_s"] = round(time.time() - started, 2)
-        atomic_write_json(run_dir / RESULTS, record)
+        if main:
+            atomic_write_json(run_dir / RESULTS, record)
         loggers.finish()
     return record
 
@@ -132,7 +138,7 @@ def _run(cfg: DictConfig, run_dir: Path, logger: MultiLogger) -> dict[str, Any]:
                      num_actions=policy.num_actions)
         for name, node in (cfg.get("aux") or {}).items()
     }
-    checkpoints = CheckpointManager(run_dir, keep=int(cfg.keep_checkpoints))
+    checkpoints = distributed.main_only(CheckpointManager(run_dir, keep=int(cfg.keep_checkpoints)))
     if cfg.get("checkpoint"):
         state = checkpoints.load(Path(cfg.checkpoint).expanduser())
         policy.load_state_dict(state["policy"])
@@ -143,8 +149,9 @@ def _run(cfg: DictConfig, run_dir: Path, logger: MultiLogger) -> dict[str, Any]:
     seed_everything(int(cfg.seed))
     if cfg.train and cfg.get("trainer") is not None:
         trainer = _build("trainers", cfg.trainer)
-        ctx = TrainContext(cfg=cfg, benchmark=benchmark, policy=policy, aux_tasks=aux_tasks, logger=logger,
-                           run_dir=run_dir, checkpoints=checkpoints, seed=int(cfg.seed), device=cfg.device)
+        ctx = TrainContext(cfg=cfg, benchmark=distributed.shard(benchmark), policy=policy,
+                           aux_tasks=aux_tasks, logger=logger, run_dir=run_dir, checkpoints=checkpoints,
+                           seed=int(cfg.seed), device=cfg.device)
         trainer.fit(ctx)
         checkpoints.save(-1, {"policy": policy.state_dict(),
                               "aux": {n: t.state_dict() for n, t in aux_tasks.items()}}, tag="final")
@@ -159,15 +166,18 @@ def _run(cfg: DictConfig, run_dir: Path, logger: MultiLogger) -> dict[str, Any]:
     policy.eval()
     for split in splits:
         seed_everything(int(cfg.seed))
-        aggregate, records = evaluate(policy, benchmark, split, num_envs=int(cfg.eval.num_envs),
-                                      deterministic=bool(cfg.eval.deterministic),
-                                      max_episodes=cfg.eval.get("max_episodes"))
+        aggregate, records = distributed.evaluate(evaluate, policy, benchmark, split,
+                                                  num_envs=int(cfg.eval.num_envs),
+                                                  deterministic=bool(cfg.eval.deterministic),
+                                                  max_episodes=cfg.eval.get("max_episodes"))
         results[split] = aggregate
         episodes.extend({"split": split, **r} for r in records)
         logger.log_metrics(logger.last_step + 1, {f"eval/{split}/{k}": v for k, v in aggregate.items()})
-        write_rxr_predictions([r for r in records], run_dir / f"predictions_{split}.jsonl")
+        if distributed.is_main():
+            write_rxr_predictions([r for r in records], run_dir / f"predictions_{split}.jsonl")
         log.info("%s: %s", split, " ".join(f"{k}={v:.3f}" for k, v in aggregate.items()))
-    atomic_write_jsonl(run_dir / EPISODES, episodes)
+    if distributed.is_main():
+        atomic_write_jsonl(run_dir / EPISODES, episodes)
     return {"splits": results, "table_metrics": list(benchmark.table_metrics),
             "eval_splits": splits, "benchmark": benchmark.name}
 

@@ -65,6 +65,16 @@ class CorridorEnv(gym.Env):
         self.pos, self.steps, self.path = self.episode.start, 0, [self.episode.start]
         return self._obs(), self._info()
 
+    def get_state(self) -> dict[str, Any]:
+        """Where the env is mid-episode: what a trainer checkpoints to resume exactly."""
+        return {"cursor": self.cursor, "pos": self.pos, "steps": self.steps, "path": list(self.path)}
+
+    def set_state(self, state: dict[str, Any]) -> tuple[dict[str, Any], dict[str, Any]]:
+        self.episode = self.episodes[(int(state["cursor"]) - 1) % len(self.episodes)]
+        self.cursor, self.pos, self.steps = int(state["cursor"]), int(state["pos"]), int(state["steps"])
+        self.path = [int(p) for p in state["path"]]
+        return self._obs(), self._info()
+
     def step(self, action: int):
         self.steps += 1
         if action == 1:
@@ -159,35 +169,67 @@ def _linear_policy(cfg: Any, *, benchmark: Any, **_: Any) -> Any:
 class OneLoopConfig:
     updates: int = 60
     lr: float = 0.05
+    checkpoint_every: int = 0  # updates between checkpoints; 0 = only at the end
+    sleep_s: float = 0.0  # per update, so that a test can kill the run half way
+    signal_at: int = 0  # rank 0 sends itself `signal` after this update (0 = never): preemption tests
+    signal: str = "SIGTERM"
 
 
 class OneLoopTrainer:
-    """Behaviour cloning on expert labels, one episode at a time, checkpointing at the end."""
+    """Behaviour cloning on expert labels, one step per update, following the platform's
+    conventions: DDP through ``vln.distributed.wrap``, periodic checkpoints, exact resume, and a
+    preemption check after every update."""
 
     def __init__(self, cfg: Any) -> None:
         self.cfg = cfg
 
     def fit(self, ctx: Any) -> None:
+        import os
+        import signal
+        import time
+
         import torch
 
+        from vln import distributed, preemption
+
         policy = ctx.policy
+        model = distributed.wrap(policy)
         optimizer = torch.optim.Adam(policy.parameters(), lr=self.cfg.lr)
-        env = ctx.benchmark.make_env(ctx.benchmark.train_split)
-        obs, info = env.reset()
-        for update in range(self.cfg.updates):
-            instruction = policy.encode_instruction([obs["instruction"]])
+        env = ctx.benchmark.make_env(ctx.benchmark.train_split)  # this rank's shard
+
+        def save(step: int) -> Any:
+            envs = distributed.gather_objects(env.get_state())  # collective: each rank's position
+            return ctx.checkpoints.save(step, {"policy": policy.state_dict(),
+                                               "optimizer": optimizer.state_dict(), "envs": envs})
+
+        start, latest = 0, ctx.checkpoints.latest() if ctx.cfg.get("resume") else None
+        if latest is None:
+            obs, info = env.reset()
+        else:
+            state = ctx.checkpoints.load(latest)
+            policy.load_state_dict(state["policy"])
+            optimizer.load_state_dict(state["optimizer"])
+            obs, info = env.set_state(state["envs"][distributed.rank()])
+            start = int(state["step"])
+        for update in range(start, self.cfg.updates):
+            instruction = model.encode_instruction([obs["instruction"]])
             tensor_obs = {"rgb": torch.as_tensor(obs["rgb"])[None]}
-            out = policy.step(tensor_obs, instruction, policy.initial_state(1), None, None)
+            out = model.step(tensor_obs, instruction, policy.initial_state(1), None, None)
             loss = torch.nn.functional.cross_entropy(out.logits, torch.tensor([info["expert_action"]]))
             optimizer.zero_grad()
             loss.backward()
             optimizer.step()
-            ctx.logger.log_metrics(update, {"loss/task": float(loss)})
+            ctx.logger.log_metrics(update, {"loss/task": float(loss.detach())})
             obs, _, terminated, truncated, info = env.step(info["expert_action"])
             if terminated or truncated:
                 obs, info = env.reset()
-        ctx.checkpoints.save(self.cfg.updates, {"policy": policy.state_dict(),
-                                                "optimizer": optimizer.state_dict()})
+            time.sleep(self.cfg.sleep_s)
+            if self.cfg.checkpoint_every and (update + 1) % self.cfg.checkpoint_every == 0:
+                save(update + 1)
+            if update + 1 == self.cfg.signal_at and distributed.is_main():
+                os.kill(os.getpid(), getattr(signal, self.cfg.signal))
+            preemption.check(lambda step=update + 1: save(step))
+        save(self.cfg.updates)
 
 
 @hookimpl
