@@ -19,6 +19,7 @@ checkpoint: null           # weights to start from (a checkpoint dir)
 resume: false              # continue the latest checkpoint of this run dir
 keep_checkpoints: 2
 aux_fusion: attention      # attention: per-task beliefs fused by attention; shared: the policy's belief
+aux_fusion_entropy_coef: 0.075  # entropy bonus on the fusion weights (Ye et al.'s ObjectNav value)
 experiment_name: null
 data_dir: ${oc.env:VLN_DATA_DIR,'~/.cache/vln/data'}
 cache_dir: ${oc.env:VLN_CACHE_DIR,'~/.cache/vln/cache'}

@@ -45,6 +45,9 @@ class Preempted(BaseException):
     """
 
 
+_installer_pid = [0]
+
+
 def _signum(name: str) -> int:
     text = str(name).upper()
     text = text if text.startswith("SIG") else f"SIG{text}"
@@ -55,6 +58,12 @@ def _signum(name: str) -> int:
 
 
 def _handler(signum: int, frame: Any) -> None:
+    if os.getpid() != _installer_pid[0]:
+        # A forked worker (a multiprocessing pool of the env, say) inherits this handler; its
+        # parent ends it with SIGTERM, so there it must die as it would have without us.
+        signal.signal(signum, signal.SIG_DFL)
+        os.kill(os.getpid(), signum)
+        return
     if not _received:
         _received.append(signum)
         log.warning("received %s: the run will checkpoint and stop after the current update",
@@ -70,6 +79,7 @@ def install(signals: Sequence[str] | None = None) -> None:
     names = list(DEFAULT_SIGNALS if signals is None else signals)
     if "SUBMITIT_FOLDER" in os.environ:
         names.append(os.environ.get("SUBMITIT_PREEMPT_SIGNAL", "USR2"))
+    _installer_pid[0] = os.getpid()
     for signum in dict.fromkeys(_signum(n) for n in names):
         if signum in _previous:
             continue
