@@ -28,7 +28,7 @@ def test_default_config_composes_with_every_group():
     cfg = _compose([])
     for group in ("env", "policy", "trainer"):
         assert cfg[group].name
-    assert dict(cfg.aux) == {} and list(cfg.logger) == ["local"]
+    assert not cfg.get("aux") and list(cfg.logger) == ["local"]
 
 
 @pytest.mark.parametrize("group", GROUPS)
@@ -46,8 +46,8 @@ def test_aux_options_compose_in_pairs_under_their_own_keys():
     options = _options("aux")
     for a, b in itertools.combinations(options, 2):
         cfg = _compose([f"aux=[{a},{b}]"])
-        assert set(cfg.aux) >= {cfg.aux[a].name, cfg.aux[b].name} or set(cfg.aux) == {a, b}
-    assert dict(_compose(["aux=[]"]).aux) == {}
+        assert set(cfg.aux) == {a, b} and cfg.aux[a].name == a and cfg.aux[b].name == b
+    assert not _compose(["aux=[]"]).get("aux")
 
 
 def test_every_experiment_composes():
