@@ -130,12 +130,54 @@ def _validate(overrides: list[str]) -> Any:
     return composed
 
 
+def _expand_nested_globs(argv: list[str]) -> list[str]:
+    """Hydra's ``glob()`` sees a group's own options only, so ``experiment=glob(thesis/*)`` would
+    match nothing in ``conf/experiment/thesis/``: expand globs naming a subfolder here, into the
+    plain choice sweep Hydra understands. Globs without a ``/`` are left to Hydra."""
+    from hydra import initialize_config_module
+    from hydra.core.global_hydra import GlobalHydra
+    from hydra.core.object_type import ObjectType
+    from hydra.core.override_parser.overrides_parser import OverridesParser
+    from hydra.core.override_parser.types import ValueType
+    from hydra.errors import OverrideParseException
+
+    out = list(argv)
+    if not any("glob(" in a for a in argv):
+        return out
+    with initialize_config_module(config_module=CONFIG_MODULE, version_base="1.3"):
+        loader = GlobalHydra.instance().config_loader()
+
+        def options(group: str, prefix: str = "") -> list[str]:
+            names = [prefix + o for o in loader.get_group_options(group, ObjectType.CONFIG)]
+            for sub in loader.get_group_options(group, ObjectType.GROUP):
+                names += options(f"{group}/{sub}", f"{prefix}{sub}/")
+            return names
+
+        for i, arg in enumerate(argv):
+            if arg.startswith("-") or "glob(" not in arg:
+                continue
+            try:
+                override = OverridesParser.create().parse_overrides([arg])[0]
+            except OverrideParseException:
+                continue  # _validate reports it
+            glob = override.value()
+            if override.value_type != ValueType.GLOB_CHOICE_SWEEP or not any("/" in p for p in glob.include):
+                continue
+            group = override.key_or_group
+            matched = glob.filter(options(group))
+            if not matched:
+                _fail(f"{arg}: matches no option of group '{group}'")
+            out[i] = f"{override.get_key_element()}={','.join(matched)}"
+    return out
+
+
 def _hydra(argv: list[str], prog: str) -> None:
     import hydra
 
     from vln import distributed, plugin_manager
 
     plugin_manager.load()
+    argv = _expand_nested_globs(argv)
     if not any(a in {"--help", "-h", "--hydra-help", "--info", "--version"} or a.startswith("--cfg")
                or a in {"-c"} for a in argv):
         composed = _validate(argv)

@@ -52,6 +52,9 @@ class Reference:
     source: str
     split: str | None  # the split the figures were measured on, None = shown beside any split
     rows: tuple[ReferenceRow, ...]
+    # The publication's columns in its order: the default columns when it is shown beside, so
+    # the table reads like the one it reproduces.
+    metrics: tuple[str, ...] = ()
 
 
 def _percent(values: dict[str, float]) -> dict[str, float]:
@@ -80,6 +83,7 @@ REFERENCES: dict[str, Reference] = {
             ReferenceRow("aux tasks + RoBERTa", ("aux_roberta",),
                          _percent({"ndtw": 37.48, "spl": 7.24, "pl": 6.64, "sr": 8.61})),
         ),
+        metrics=("ndtw", "spl", "pl", "sr"),
     ),
     "misra": Reference(
         name="misra",
@@ -100,6 +104,7 @@ REFERENCES: dict[str, Reference] = {
             ReferenceRow("demonstrations", ("demonstrations", "demonstration", "expert"),
                          {"distance_error": 0.35, "distance_error_median": 0.30}),
         ),
+        metrics=("distance_error", "distance_error_median"),
     ),
 }
 
@@ -340,7 +345,8 @@ def build_table(paths: Iterable[str | Path], metrics: str | Sequence[str] | None
                 reference: str | None = None, scale: float = 1.0) -> Table:
     """Aggregate the runs under ``paths``.
 
-    metrics: column metrics (default: the runs' ``table_metrics``); split: one split, several
+    metrics: column metrics (default: the reference's columns where one is shown, else the runs'
+    ``table_metrics``); split: one split, several
     (one column group each, the Misra layout), ``"all"`` (one row per split) or None (the runs'
     first eval split); sort: a metric, best first (``-metric`` reverses), or None (by name);
     reference: ``thesis`` or ``misra``; scale: multiplier for rates (100 = the thesis layout).
@@ -362,21 +368,24 @@ def build_table(paths: Iterable[str | Path], metrics: str | Sequence[str] | None
     if unknown and ok_runs:
         raise UserError(f"split(s) {unknown} not in any finished run; available: {available_splits}")
 
+    ref = None
+    if reference is not None:
+        if reference not in REFERENCES:
+            raise UserError(f"unknown reference '{reference}'; available: {sorted(REFERENCES)}")
+        ref = REFERENCES[reference]
+
     chosen = _parse_list(metrics)
+    if chosen is None and ref is not None:
+        chosen = [m for m in ref.metrics if m in available_metrics or not ok_runs] or None
     if chosen is None:
         chosen = list(dict.fromkeys(m for r in ok_runs for m in r.table_metrics)) or available_metrics
     unknown = [m for m in chosen if m not in available_metrics]
     if unknown and ok_runs:
         raise UserError(f"metric(s) {unknown} not in any finished run; available: {available_metrics}")
 
-    ref = None
-    if reference is not None:
-        if reference not in REFERENCES:
-            raise UserError(f"unknown reference '{reference}'; available: {sorted(REFERENCES)}")
-        ref = REFERENCES[reference]
-        if ref.split is not None and ref.split not in splits:
-            raise UserError(f"the {ref.name} figures are for split '{ref.split}', not shown here "
-                            f"(splits {splits}); add --split {ref.split}")
+    if ref is not None and ref.split is not None and ref.split not in splits:
+        raise UserError(f"the {ref.name} figures are for split '{ref.split}', not shown here "
+                        f"(splits {splits}); add --split {ref.split}")
 
     # Group by configuration; one run per (configuration, seed), the newest if a seed was re-run.
     groups: dict[tuple[tuple[str, str], ...], dict[int | None, Run]] = {}
@@ -644,7 +653,8 @@ def main(argv: Sequence[str] | None = None) -> int:
         "Aggregate run and sweep directories into an ablation table: one row per configuration, "
         "seeds pooled into mean ± 95 % CI (Student t)."))
     parser.add_argument("paths", nargs="+", help="run dirs, sweep dirs or results.json files")
-    parser.add_argument("--metrics", help="comma-separated metrics (default: the runs' table_metrics)")
+    parser.add_argument("--metrics", help="comma-separated metrics (default: the reference's columns with "
+                                          "--reference, else the runs' table_metrics)")
     parser.add_argument("--split", help=f"a split, comma-separated splits (a column group each), or "
                                         f"'{ALL_SPLITS}' (one row per split); default: the first eval split")
     parser.add_argument("--sort", help="metric to sort by, best first; '-metric' reverses")

@@ -236,6 +236,18 @@ def test_thesis_reference_beside_matching_rows(sweep: Path) -> None:
     assert "0.309" in T.render(T.build_table([sweep], reference="thesis"), "markdown")  # scale 1
 
 
+def test_a_reference_sets_the_default_columns_to_its_layout(tmp_path: Path) -> None:
+    """The embedded benchmark lists SPL first; beside the thesis the columns are the thesis's."""
+    rooms_order = ["spl", "sr", "ndtw", "pl", "ne"]
+    write_run(tmp_path / "0", "thesis/aux_progress", 0, {"val_unseen": vln_metrics(0.5)},
+              table_metrics=rooms_order)
+    assert T.build_table([tmp_path]).metrics == rooms_order
+    assert T.build_table([tmp_path], reference="thesis").metrics == ["ndtw", "spl", "pl", "sr"]
+    assert T.build_table([tmp_path], reference="thesis", metrics="ne,sr").metrics == ["ne", "sr"]
+    row = by_label(T.build_table([tmp_path], reference="thesis"))["thesis/aux_progress"]
+    assert row.reference_label is None and row.values[("val_unseen", "ndtw")].mean == 0.5
+
+
 def test_misra_reference_on_the_blocks_layout(tmp_path: Path) -> None:
     metrics = ["distance_error", "distance_error_median"]
     for name, (dev, test) in {"stop": (5.93, 6.23), "bandit": (3.5, 3.9)}.items():

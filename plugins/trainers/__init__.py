@@ -2,11 +2,144 @@
 
 from __future__ import annotations
 
+import importlib
+from collections.abc import Callable
+from dataclasses import dataclass
+from typing import Any
+
 from vln import hookimpl
+
+# --- imitation learning: configs (imitation, dagger) ---
+# Defaults are CPU-sized so the default `vln run` trains in minutes; the VLN-CE and thesis recipes
+# are YAML presets in conf/trainer/ (`trainer=dagger_r2r`, `trainer=thesis`, ...).
+
+
+@dataclass
+class ImitationConfig:
+    epochs: int = 15
+    batch_size: int = 5  # episodes per update (VLN-CE 5; the thesis 1)
+    lr: float = 2.5e-4  # Adam
+    num_episodes: int = 0  # expert episodes to collect; 0 = every training episode once
+    inflection_weight: float = 3.2  # R2R 3.2, RxR 1.9; 1.0 turns inflection weighting off
+    grad_clip: float = 0.0  # max gradient norm; 0 = no clipping
+    num_envs: int = 1  # parallel environments for collection (async processes when > 1)
+    keep_data: bool = False  # keep the collected episodes (<run_dir>/trainer_data) after training
+
+
+@dataclass
+class DaggerConfig:
+    iterations: int = 4  # aggregation rounds (VLN-CE 10)
+    update_size: int = 400  # episodes collected per round (VLN-CE 5000)
+    p: float = 0.5  # beta = p ** iteration, the probability of executing the expert's action
+    start_iteration: int = 0  # 1 when fine-tuning a teacher-forced model (VLN-CE's *_tune recipes)
+    epochs: int = 3  # passes over the aggregated data per round (VLN-CE 4)
+    batch_size: int = 5
+    lr: float = 2.5e-4
+    inflection_weight: float = 3.2
+    grad_clip: float = 0.0
+    num_envs: int = 1
+    keep_data: bool = False
+
+
+def _il_trainer(module: str) -> Callable[..., Any]:
+    def factory(cfg: Any, **context: Any) -> Any:
+        return importlib.import_module(f"vln.plugins.trainers.{module}").factory(cfg, **context)
+
+    factory.__name__ = f"{module}_factory"
+    return factory
+
+
+# --- reinforcement learning / blocks: configs (supervised, bandit, reinforce, dqn, oracle_planner) ---
+# Misra et al. 2017's hyper-parameters; epochs and episodes_per_epoch are CPU-sized (an epoch of the
+# blocks corpus is 11,871 episodes, ~170k frames; the paper trained ~2.5M frames on a GPU).
+
+
+@dataclass
+class SupervisedConfig:
+    epochs: int = 2
+    episodes_per_epoch: int = 0  # 0 = the whole training split
+    lr: float = 1e-3  # Adam
+    batch_size: int = 32  # steps per update (whole episodes, so a few episodes per minibatch)
+    collect_episodes: int = 16  # demonstrations played per round, shuffled into minibatches
+    grad_clip: float = 5.0  # per gradient tensor (Misra's clip_by_norm); 0 = none
+    select_split: str = ""  # "" = the benchmark's first eval split (dev)
+    select_episodes: int = 0  # episodes scored for model selection; 0 = the whole split
+    num_envs: int = 1
+
+
+@dataclass
+class BanditConfig:
+    epochs: int = 2  # RL epochs after the supervised start
+    episodes_per_epoch: int = 0
+    lr: float = 2.5e-4
+    entropy: float = 0.1  # lambda
+    grad_clip: float = 5.0
+    batch_size: int = 32  # steps per update
+    collect_episodes: int = 16  # episodes acted per round before their updates
+    init_epochs: int = 2  # supervised epochs first (0: start from the run's checkpoint=)
+    init_episodes: int = 0  # episodes per supervised epoch; 0 = episodes_per_epoch
+    init_lr: float = 1e-3
+    reset_direction_head: bool = True  # re-draw it after the supervised start, as the paper
+    select_split: str = ""
+    select_episodes: int = 0
+    num_envs: int = 1
+
+
+@dataclass
+class ReinforceConfig(BanditConfig):
+    pass
+
+
+@dataclass
+class DQNConfig:
+    epochs: int = 2
+    episodes_per_epoch: int = 0
+    lr: float = 2.5e-4
+    gamma: float = 1.0
+    replay_size: int = 2000  # transitions
+    batch_size: int = 32  # transitions per update
+    updates_per_episode: float = 1.0
+    rho: float = 0.5  # prioritised sweeping: fraction of each minibatch with reward >= min_reward
+    min_reward: float = 0.0
+    epsilon_start: float = 1.0
+    epsilon_end: float = 0.1
+    epsilon_steps: int = 100_000  # environment steps of the linear decay
+    grad_clip: float = 5.0
+    collect_episodes: int = 4
+    select_split: str = ""
+    select_episodes: int = 0
+    num_envs: int = 1
+
+
+@dataclass
+class OraclePlannerTrainerConfig:
+    epochs: int = 2
+    episodes_per_epoch: int = 0
+    lr: float = 1e-3
+    batch_size: int = 32  # episodes (one start observation each) per update
+    target_weight: float = 1.0  # weight of the target-position loss (block lengths squared)
+    grad_clip: float = 0.0
+    select_split: str = ""
+    select_episodes: int = 0
+    num_envs: int = 1
+
+
+def _rl_trainer(module: str) -> Callable[..., Any]:
+    def factory(cfg: Any, **context: Any) -> Any:
+        return importlib.import_module(f"vln.plugins.trainers.{module}").factory(cfg, **context)
+
+    factory.__name__ = f"{module}_factory"
+    return factory
 
 
 @hookimpl
 def register_trainers(register):
     # --- imitation learning (imitation, dagger) ---
+    register("imitation", _il_trainer("imitation"), ImitationConfig)
+    register("dagger", _il_trainer("dagger"), DaggerConfig)
     # --- reinforcement learning / blocks (supervised, bandit, reinforce, dqn) ---
-    pass
+    register("supervised", _rl_trainer("supervised"), SupervisedConfig)
+    register("bandit", _rl_trainer("bandit"), BanditConfig)
+    register("reinforce", _rl_trainer("reinforce"), ReinforceConfig)
+    register("dqn", _rl_trainer("dqn"), DQNConfig)
+    register("oracle_planner", _rl_trainer("oracle_planner"), OraclePlannerTrainerConfig)

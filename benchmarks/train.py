@@ -1,0 +1,164 @@
+"""Training throughput and memory of the default agent (CMA on env=rooms, lstm + cnn encoders).
+
+    python benchmarks/train.py [--batches 1 8 16] [--updates 6] [--eval-episodes 20]
+                               [--checkpoint RUN_DIR/checkpoints/final] [overrides...]
+
+Figures: training frames/s (teacher-forced sequence-mode updates: forward, backward, Adam step, over
+padded batches of whole expert episodes; frames = real steps) and the peak RSS of a process that
+trains at each batch size; then evaluation episodes/s and steps/s (greedy decoding, every metric)
+with 1 and 2 environment processes, for the policy of ``--checkpoint`` (a trained agent stops
+where it thinks the goal is; an untrained one wanders to the 500-step limit, so without a
+checkpoint only steps/s is meaningful). Each batch size runs in its own process so its peak RSS is
+its own. The components are the
+composed default config of ``vln run`` (Hydra overrides after the options apply, e.g.
+``env.resolution=128``). The thesis trained at batch 1 because that is what fit its 8 GB GPU; the
+table shows how far a CPU machine's RAM goes.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import platform
+import resource
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+from typing import Any
+
+
+def compose(overrides: list[str]) -> Any:
+    from hydra import compose as hydra_compose
+    from hydra import initialize_config_module
+
+    from vln import plugin_manager
+
+    plugin_manager.load()
+    with initialize_config_module(config_module="vln.conf", version_base="1.3"):
+        return hydra_compose("config", overrides=overrides)
+
+
+def build(cfg: Any) -> tuple[Any, Any]:
+    from omegaconf import OmegaConf
+
+    from vln import plugin_manager
+
+    registry = plugin_manager.load()
+    data_dir = Path(str(cfg.data_dir)).expanduser()
+    benchmark = registry.get("envs", cfg.env.name).build(cfg.env, seed=int(cfg.seed), data_dir=data_dir)
+    encoder = registry.get("instruction_encoders", cfg.encoder.name).build(
+        cfg.encoder, benchmark=benchmark, cache_dir=Path(str(cfg.cache_dir)).expanduser())
+    visual = registry.get("visual_encoders", cfg.visual.name).build(cfg.visual, benchmark=benchmark)
+    policy = registry.get("policies", cfg.policy.name).build(
+        cfg.policy, benchmark=benchmark, instruction_encoder=encoder, visual_encoder=visual,
+        aux_cfg=OmegaConf.create({"tasks": {}, "fusion": cfg.aux_fusion}))
+    return benchmark, policy
+
+
+def worker(args: argparse.Namespace) -> None:
+    """One batch size in this process: updates over the stored episodes, then peak RSS."""
+    import torch
+
+    from vln.plugins.trainers.imitation import imitation_loss, inflection_weights
+    from vln.rollout import Rollout, load_episodes
+
+    torch.set_num_threads(args.threads)
+    torch.manual_seed(0)
+    _, policy = build(compose(args.overrides))
+    episodes = load_episodes(args.data)
+    optimizer = torch.optim.Adam([p for p in policy.parameters() if p.requires_grad], lr=2.5e-4)
+    policy.train()
+
+    def update(batch: Rollout) -> None:
+        instruction = policy.encode_instruction(batch.instructions)
+        out = policy.sequence(batch.obs, instruction, batch.prev_actions(), batch.not_done)
+        loss = imitation_loss(out.logits, batch.expert_actions,
+                              inflection_weights(batch.expert_actions, batch.valid, 3.2))
+        optimizer.zero_grad(set_to_none=True)
+        loss.backward()
+        optimizer.step()
+
+    batches = [Rollout.cat([episodes[(u * args.batch + i) % len(episodes)] for i in range(args.batch)])
+               for u in range(args.updates + 1)]
+    update(batches[0])  # warm-up: allocator, lazy imports
+    start, frames = time.perf_counter(), 0
+    for batch in batches[1:]:
+        update(batch)
+        frames += int(batch.valid.sum())
+    seconds = time.perf_counter() - start
+    rss_mb = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
+    print(json.dumps({"batch": args.batch, "frames_per_s": frames / seconds, "frames": frames,
+                      "seconds": seconds, "peak_rss_mb": rss_mb,
+                      "mean_steps": frames / (args.updates * args.batch)}))
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__,
+                                     formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--batches", type=int, nargs="+", default=[1, 8, 16])
+    parser.add_argument("--updates", type=int, default=6)
+    parser.add_argument("--eval-episodes", type=int, default=20)
+    parser.add_argument("--threads", type=int, default=1, help="torch intra-op threads")
+    parser.add_argument("--checkpoint", default="", help="policy weights for the evaluation figures")
+    parser.add_argument("--worker", action="store_true", help=argparse.SUPPRESS)
+    parser.add_argument("--batch", type=int, default=1, help=argparse.SUPPRESS)
+    parser.add_argument("--data", default="", help=argparse.SUPPRESS)
+    parser.add_argument("overrides", nargs="*", help="Hydra overrides of the default config")
+    args = parser.parse_args()
+    if args.worker:
+        worker(args)
+        return
+
+    import torch
+
+    from vln.evaluation import evaluate
+    from vln.rollout import collect, make_vector_env, save_episodes
+
+    torch.set_num_threads(args.threads)
+    cfg = compose(args.overrides)
+    benchmark, policy = build(cfg)
+    print(f"# {platform.machine()} {os.cpu_count()} cores, torch {torch.__version__}, "
+          f"threads {args.threads}, load average {os.getloadavg()[0]:.1f}; env={cfg.env.name} "
+          f"encoder={cfg.encoder.name} visual={cfg.visual.name} policy={cfg.policy.name}; "
+          f"{sum(p.numel() for p in policy.parameters()):,} parameters")
+    with tempfile.TemporaryDirectory() as tmp:
+        data = Path(tmp) / "episodes.safetensors"
+        envs = make_vector_env(benchmark, benchmark.train_split, 1, seed=0, shuffle=True)
+        try:
+            start = time.perf_counter()
+            rollout = collect(policy, envs, max(args.batches), beta=1.0, seed=0)
+            seconds = time.perf_counter() - start
+        finally:
+            envs.close()
+        frames = int(rollout.valid.sum())
+        print(f"expert collection: {frames / seconds:.0f} frames/s ({rollout.num_episodes} episodes, "
+              f"{frames} frames, env only: beta = 1 skips the policy)")
+        save_episodes(data, rollout.split())
+        print("| batch (episodes) | train frames/s | peak RSS MB |")
+        print("|---:|---:|---:|")
+        for batch in args.batches:
+            command = [sys.executable, __file__, "--worker", "--batch", str(batch), "--data", str(data),
+                       "--updates", str(args.updates), "--threads", str(args.threads), *args.overrides]
+            out = subprocess.run(command, capture_output=True, text=True, check=True)
+            row = json.loads(out.stdout.strip().splitlines()[-1])
+            print(f"| {batch} | {row['frames_per_s']:.0f} | {row['peak_rss_mb']:.0f} |", flush=True)
+    if args.checkpoint:
+        from vln.checkpoints import load_checkpoint
+
+        policy.load_state_dict(load_checkpoint(args.checkpoint)["policy"])
+    split = benchmark.eval_splits[-1]
+    print(f"| eval envs | {split} episodes/s | steps/s |")
+    print("|---:|---:|---:|")
+    for num_envs in (1, 2):
+        start = time.perf_counter()
+        _, records = evaluate(policy, benchmark, split, num_envs=num_envs, max_episodes=args.eval_episodes)
+        seconds = time.perf_counter() - start
+        steps = sum(r["steps"] for r in records)
+        print(f"| {num_envs} | {len(records) / seconds:.2f} | {steps / seconds:.0f} |", flush=True)
+
+
+if __name__ == "__main__":
+    main()

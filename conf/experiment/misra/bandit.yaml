@@ -1,0 +1,21 @@
+# @package _global_
+# Misra et al. 2017, the contextual bandit with shaped reward (F1 + F2), entropy 0.1, Adam 2.5e-4.
+# The paper starts from 2 epochs of SUPERVISED with the direction head re-drawn (init_epochs); on
+# CPU start from a SUPERVISED run instead: checkpoint=<run>/checkpoints/step_... trainer.init_epochs=0
+# (the head is still re-drawn). CPU budget: 3 epochs of 250 episodes, selection on 150 dev episodes.
+defaults:
+  - override /env: blocks
+  - override /encoder: null
+  - override /visual: null
+  - override /policy: misra
+  - override /trainer: bandit
+
+num_threads: 1
+env:
+  reward_shaping: full
+trainer:
+  epochs: 3
+  episodes_per_epoch: 250
+  init_epochs: 2
+  init_episodes: 400
+  select_episodes: 150

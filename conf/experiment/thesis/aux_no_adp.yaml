@@ -1,0 +1,25 @@
+# @package _global_
+# The thesis's first follow-up: thesis/aux without ADP, whose loss it saw stay at its floor.
+defaults:
+  - override /encoder: bert
+  - override /policy: cma
+  - override /trainer: imitation
+  - override /aux: [cpca, pbl, gid]
+
+aux_fusion: attention
+num_threads: ${profile.num_threads}
+eval:
+  splits: ${profile.eval_splits}
+encoder:
+  model: ${profile.bert_model}
+  mode: frozen
+policy:
+  hidden_size: ${profile.cma.hidden_size}
+  instruction_hidden_size: ${profile.cma.instruction_hidden_size}
+  visual_size: ${profile.cma.visual_size}
+trainer:
+  num_episodes: ${profile.trainer.num_episodes}
+  epochs: ${profile.trainer.epochs}
+  batch_size: ${profile.trainer.batch_size}
+  lr: ${profile.trainer.lr}
+  inflection_weight: ${profile.trainer.inflection_weight}

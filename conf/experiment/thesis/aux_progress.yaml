@@ -1,0 +1,26 @@
+# @package _global_
+# The thesis's proposed future work: thesis/aux with ADP replaced by the path-progress task
+# (regress the remaining geodesic distance from the belief) at ADP's loss factor.
+defaults:
+  - override /encoder: bert
+  - override /policy: cma
+  - override /trainer: imitation
+  - override /aux: [cpca, pbl, gid, progress]
+
+aux_fusion: attention
+num_threads: ${profile.num_threads}
+eval:
+  splits: ${profile.eval_splits}
+encoder:
+  model: ${profile.bert_model}
+  mode: frozen
+policy:
+  hidden_size: ${profile.cma.hidden_size}
+  instruction_hidden_size: ${profile.cma.instruction_hidden_size}
+  visual_size: ${profile.cma.visual_size}
+trainer:
+  num_episodes: ${profile.trainer.num_episodes}
+  epochs: ${profile.trainer.epochs}
+  batch_size: ${profile.trainer.batch_size}
+  lr: ${profile.trainer.lr}
+  inflection_weight: ${profile.trainer.inflection_weight}

@@ -1,0 +1,26 @@
+# @package _global_
+# Table 6.1 "aux tasks + RoBERTa": thesis/aux with frozen RoBERTa features (not fine-tuned)
+# in place of BERT's.
+defaults:
+  - override /encoder: roberta
+  - override /policy: cma
+  - override /trainer: imitation
+  - override /aux: [cpca, pbl, gid, adp]
+
+aux_fusion: attention
+num_threads: ${profile.num_threads}
+eval:
+  splits: ${profile.eval_splits}
+encoder:
+  model: ${profile.roberta_model}
+  mode: frozen
+policy:
+  hidden_size: ${profile.cma.hidden_size}
+  instruction_hidden_size: ${profile.cma.instruction_hidden_size}
+  visual_size: ${profile.cma.visual_size}
+trainer:
+  num_episodes: ${profile.trainer.num_episodes}
+  epochs: ${profile.trainer.epochs}
+  batch_size: ${profile.trainer.batch_size}
+  lr: ${profile.trainer.lr}
+  inflection_weight: ${profile.trainer.inflection_weight}

@@ -1,0 +1,102 @@
+"""Cross-Modal Attention policy (VLN-CE, Krantz et al. 2020), on any instruction/visual encoder.
+
+Per step, as VLN-CE's CMANet:
+  1. a first GRU reads each modality's pooled visual embedding and the previous action: h¹_t;
+  2. h¹_t queries the instruction tokens (the policy's BiLSTM over the encoder's token features,
+     run once per episode) -> attended text ã_t;
+  3. ã_t queries each modality's spatial cells (keys and values projected from the encoder's
+     spatial features) -> attended visual features;
+  4. [h¹_t, ã_t, attended visual, previous action] -> linear + ReLU -> a second GRU: h²_t, the
+     belief the action head, the optional progress monitor and the aux tasks read.
+With aux tasks under ``aux_fusion=attention`` the per-task belief GRUs take the second GRU's place
+and their fused state is h²_t. Only the data flow is VLN-CE's; sizes are the config's.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from typing import Any
+
+import torch
+from torch import Tensor, nn
+
+from vln.interfaces import PolicyOutput
+from vln.plugins.policies.recurrent import RecurrentPolicy, attend, run_gru
+
+
+class CMAPolicy(RecurrentPolicy):
+    num_rnn_states = 2
+
+    def __init__(self, cfg: Any, *, num_actions: int, instruction_encoder: nn.Module,
+                 visual_encoder: nn.Module, aux_cfg: Any) -> None:
+        super().__init__(num_actions=num_actions, instruction_encoder=instruction_encoder,
+                         visual_encoder=visual_encoder, ablate_instruction=cfg.ablate_instruction)
+        hidden = self.hidden_size = int(cfg.hidden_size)
+        half = hidden // 2
+        vsize = int(cfg.visual_size)
+        self.instruction_rnn = nn.LSTM(instruction_encoder.output_size, int(cfg.instruction_hidden_size),
+                                       batch_first=True, bidirectional=True)
+        text_size = 2 * int(cfg.instruction_hidden_size)
+        self.visual_linear = nn.ModuleDict({
+            m: nn.Sequential(nn.Linear(visual_encoder.output_sizes[m], vsize), nn.ReLU())
+            for m in self.modalities})
+        self.visual_kv = nn.ModuleDict({m: nn.Linear(visual_encoder.output_sizes[m], half + vsize)
+                                        for m in self.modalities})
+        self.visual_size = vsize * len(self.modalities)
+        self.prev_action_embedding = nn.Embedding(num_actions + 1, int(cfg.prev_action_size))
+        self.gru = nn.GRU(self.visual_size + int(cfg.prev_action_size), hidden)
+        self.state_q = nn.Linear(hidden, half)
+        self.text_k = nn.Linear(text_size, half)
+        self.text_q = nn.Linear(text_size, half)
+        self.scale = half ** -0.5
+        self._half = half
+        compress_in = hidden + text_size + self.visual_size + int(cfg.prev_action_size)
+        self.compress = nn.Sequential(nn.Linear(compress_in, hidden), nn.ReLU())
+        self._build_fusion(aux_cfg, input_size=hidden, hidden_size=hidden, key_size=self.visual_size)
+        self.second_gru = nn.GRU(hidden, hidden) if self.fusion is None else None
+        self.belief_size = hidden
+        self.action_head = nn.Linear(hidden, num_actions)
+        self.progress_monitor = nn.Linear(hidden, 1) if cfg.progress_monitor else None
+        self.progress_monitor_alpha = float(cfg.progress_monitor_alpha)
+
+    def encode_instruction(self, texts: Sequence[str]) -> tuple[Tensor, Tensor]:
+        """(B, L, 2·H_i) BiLSTM token states (zero on padding) and the token mask."""
+        features, mask = self._instruction_features(texts)
+        lengths = mask.sum(1).clamp(min=1).cpu()
+        packed = nn.utils.rnn.pack_padded_sequence(features, lengths, batch_first=True, enforce_sorted=False)
+        out, _ = self.instruction_rnn(packed)
+        out, _ = nn.utils.rnn.pad_packed_sequence(out, batch_first=True, total_length=features.shape[1])
+        if self.ablate_instruction:
+            out = torch.zeros_like(out)
+        return out, mask
+
+    def _forward(self, obs: dict[str, Tensor], instruction: tuple[Tensor, Tensor], state: dict[str, Tensor],
+                 prev_action: Tensor, not_done: Tensor, valid: Tensor | None) -> PolicyOutput:
+        text, text_mask = instruction
+        visual = self._encode_visual(obs)
+        embedded = torch.cat([self.visual_linear[m](visual[m][1]) for m in self.modalities], -1)
+        prev = self.prev_action_embedding((prev_action + 1) * not_done.long())
+        new_state: dict[str, Any] = {"rnn": []}
+        h1, last = run_gru(self.gru, torch.cat([embedded, prev], -1), state["rnn"][:, 0], not_done)
+        new_state["rnn"].append(last)
+
+        attended_text = attend(self.state_q(h1), self.text_k(text), text, text_mask, self.scale)
+        query = self.text_q(attended_text)
+        attended_visual = []
+        for m in self.modalities:
+            keys, values = self.visual_kv[m](visual[m][0]).split([self._half, self.visual_kv[m].out_features
+                                                                  - self._half], -1)
+            attended_visual.append(attend(query, keys, values, None, self.scale))
+        x = self.compress(torch.cat([h1, attended_text, *attended_visual, prev], -1))
+
+        extras: dict[str, Any] = {}
+        belief = self._belief(self.second_gru, x, embedded, state, not_done, valid, new_state, extras)
+        if self.progress_monitor is not None:
+            extras["progress"] = torch.tanh(self.progress_monitor(belief)).squeeze(-1)
+        return PolicyOutput(self.action_head(belief), self._stack_state(new_state), belief, embedded, extras)
+
+
+def factory(cfg: Any, *, benchmark: Any, instruction_encoder: nn.Module, visual_encoder: nn.Module,
+            aux_cfg: Any = None, **_: Any) -> CMAPolicy:
+    return CMAPolicy(cfg, num_actions=len(benchmark.action_names), instruction_encoder=instruction_encoder,
+                     visual_encoder=visual_encoder, aux_cfg=aux_cfg)

@@ -1,0 +1,366 @@
+"""Teacher forcing (VLN-CE's imitation learning): expert episodes collected once, then epochs over them.
+
+The expert's episodes (β = 1: every executed action is the expert's) are collected once from the
+training split and stored in the run dir; the policy is then trained for ``epochs`` passes over
+them in shuffled batches of whole episodes, with the cross-entropy against the expert's action at
+every step, inflection-weighted (Wijmans et al. 2019, as VLN-CE): steps where the expert's action
+changes from the previous step weigh ``inflection_weight`` (3.2 on R2R, 1.9 on RxR), the rest 1,
+and each episode's loss is normalised by its total weight before averaging over the batch.
+
+Total loss = task loss (+ the progress monitor's, when the policy has one) + Σ β_i · aux loss_i.
+
+This file also holds what ``dagger.py`` reuses, since DAgger is this loop plus data aggregation:
+``Learner`` (optimizer, RNG, checkpoints, one update, one epoch) and ``collect_dataset``.
+
+Resume: a checkpoint after every epoch (and after the update during which SIGTERM/SIGUSR1
+arrived, ``vln.preemption``) holds the weights, the optimizer, the trainer's position (iteration,
+epoch, batch) and the torch and numpy RNG states, including the numpy state the epoch's shuffle was
+drawn from; the collected episodes are files in ``<run_dir>/trainer_data``. A resumed run reloads
+them and continues with the next update exactly as the uninterrupted run would: collection uses its
+own seeded generator and fresh envs, never the training RNG.
+
+Several processes (torchrun): each rank collects from its own shard of the training split into its
+own files, gradients are averaged by ``vln.distributed.wrap``, and rank 0 writes checkpoints.
+"""
+
+from __future__ import annotations
+
+import bisect
+import contextlib
+import inspect
+import json
+import shutil
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+import torch.nn.functional as F
+
+from vln import distributed, preemption
+from vln.errors import UserError
+from vln.interfaces import TrainContext
+from vln.io import atomic_write_json
+from vln.plugins.auxtasks import fusion_entropy_coef
+from vln.plugins.auxtasks.objective import aux_objective
+from vln.plugins.auxtasks.progress import progress_target
+from vln.progress import progress
+from vln.rollout import (
+    MISSING_EXPERT,
+    EpisodeFile,
+    Rollout,
+    make_vector_env,
+    run_episodes,
+    save_episodes,
+    spread,
+)
+
+DATA_DIR = "trainer_data"
+
+
+def inflection_weights(expert_actions: torch.Tensor, valid: torch.Tensor, coef: float) -> torch.Tensor:
+    """(T, B) weights: ``coef`` at t = 0 and where the expert's action differs from the step before.
+
+    Padding and steps with no expert label weigh 0.
+    """
+    changed = torch.ones_like(valid)
+    changed[1:] = expert_actions[1:] != expert_actions[:-1]
+    weights = 1.0 + (float(coef) - 1.0) * changed.float()
+    return weights * (valid & (expert_actions != MISSING_EXPERT)).float()
+
+
+def imitation_loss(logits: torch.Tensor, expert_actions: torch.Tensor, weights: torch.Tensor) -> torch.Tensor:
+    """Per-episode weighted mean cross-entropy, averaged over episodes (VLN-CE's reduction)."""
+    steps, batch = expert_actions.shape
+    ce = F.cross_entropy(logits.reshape(steps * batch, -1).float(), expert_actions.clamp(min=0).reshape(-1),
+                         reduction="none").reshape(steps, batch)
+    total = weights.sum(0)
+    labelled = total > 0
+    if not bool(labelled.any()):
+        return logits.sum() * 0.0  # nothing to imitate in this batch: a zero that still backpropagates
+    return ((weights * ce).sum(0)[labelled] / total[labelled]).mean()
+
+
+PART_SIZE = 100  # episodes per file while collecting: memory holds one part's images, not a round's
+
+
+def own_rounds(run_dir: str | Path) -> list[Path]:
+    """This process's round folders (each rank of a distributed run has its own)."""
+    suffix = f"_rank{distributed.rank()}" if distributed.world() > 1 else ""
+    return sorted(p for p in (Path(run_dir) / DATA_DIR).glob(f"iter_*{suffix}")
+                  if p.is_dir() and (suffix or "_rank" not in p.name))
+
+
+def round_dir(run_dir: str | Path, iteration: int) -> Path:
+    suffix = f"_rank{distributed.rank()}" if distributed.world() > 1 else ""
+    return Path(run_dir) / DATA_DIR / f"iter_{iteration:03d}{suffix}"
+
+
+class Aggregate(Sequence[Rollout]):
+    """Episode files indexed as one dataset: a round's parts, DAgger's growing aggregate."""
+
+    def __init__(self, parts: Sequence[Sequence[Rollout]] = ()) -> None:
+        self.parts: list[Sequence[Rollout]] = []
+        self.ends: list[int] = []
+        for part in parts:
+            self.add(part)
+
+    def add(self, part: Sequence[Rollout]) -> None:
+        self.parts.append(part)
+        self.ends.append(len(self) + len(part))
+
+    @property
+    def infos(self) -> list[dict[str, Any]]:
+        return [info for part in self.parts for info in part.infos]  # type: ignore[attr-defined]
+
+    @property
+    def lengths(self) -> list[int]:
+        return [n for part in self.parts for n in part.lengths]  # type: ignore[attr-defined]
+
+    def __len__(self) -> int:
+        return self.ends[-1] if self.ends else 0
+
+    def __getitem__(self, index: int) -> Rollout:  # type: ignore[override]
+        if not 0 <= index < len(self):
+            raise IndexError(index)
+        part = bisect.bisect_right(self.ends, index)
+        return self.parts[part][index - (self.ends[part - 1] if part else 0)]
+
+
+def load_round(run_dir: str | Path, iteration: int) -> Aggregate | None:
+    """A round a previous run finished collecting, or None (a half-written one does not count)."""
+    directory = round_dir(run_dir, iteration)
+    done = directory / "complete.json"
+    if not done.is_file():
+        return None
+    return Aggregate([EpisodeFile(directory / name) for name in json.loads(done.read_text())["parts"]])
+
+
+def collect_dataset(ctx: TrainContext, cfg: Any, *, iteration: int, beta: float, num_episodes: int,
+                    description: str) -> Aggregate:
+    """The episodes of one collection round, from disk if a previous (killed) run completed it.
+
+    Fresh envs and a generator seeded by (seed, iteration) make the round depend only on the
+    policy's weights, so a resumed run collects exactly what the uninterrupted one did. Episodes
+    are written in parts as they end (in the order the envs finish them, which is deterministic)
+    and training reads them back from the files, in a fresh run as in a resumed one.
+    """
+    stored = load_round(ctx.run_dir, iteration)
+    if stored is not None:
+        return stored
+    directory = round_dir(ctx.run_dir, iteration)
+    shutil.rmtree(directory, ignore_errors=True)  # what a run killed mid-round left
+    policy = ctx.policy
+    seed = int(ctx.seed) * 1000 + iteration
+    envs = make_vector_env(ctx.benchmark, ctx.benchmark.train_split, int(cfg.num_envs), seed=seed,
+                           shuffle=True)
+    generator = torch.Generator().manual_seed(seed)
+    frozen = bool(getattr(policy, "visual_frozen", False))
+    buffer: list[Rollout] = []
+    names: list[str] = []
+
+    def flush() -> None:
+        names.append(f"part_{len(names):03d}.safetensors")
+        save_episodes(directory / names[-1], buffer)
+        buffer.clear()
+
+    was_training = policy.training
+    policy.eval()
+    try:
+        with progress(num_episodes, description) as bar:
+            for _, _, episode in run_episodes(policy, envs, spread(num_episodes, envs.num_envs), beta=beta,
+                                              generator=generator, seed=seed):
+                if frozen:
+                    cached = policy.cache_visual({k: v.to(ctx.device) for k, v in episode.obs.items()})
+                    episode.obs = {k: v.cpu() for k, v in cached.items()}
+                buffer.append(episode)
+                bar.advance()
+                if len(buffer) == PART_SIZE:
+                    flush()
+        if buffer:
+            flush()
+    finally:
+        envs.close()
+        policy.train(was_training)
+    atomic_write_json(directory / "complete.json", {"parts": names, "episodes": num_episodes, "beta": beta})
+    return Aggregate([EpisodeFile(directory / name) for name in names])
+
+
+def episode_summary(episodes: Aggregate, prefix: str) -> dict[str, float]:
+    """Mean final metrics of collected episodes (how well the acting mixture did)."""
+    columns: dict[str, list[float]] = {}
+    for info in episodes.infos:
+        for key, value in info.get("metrics", {}).items():
+            columns.setdefault(key, []).append(float(value))
+    out = {f"{prefix}/{k}": float(np.mean(v)) for k, v in columns.items()}
+    out[f"{prefix}/steps"] = float(np.mean(episodes.lengths))
+    return out
+
+
+class Learner:
+    """Optimizer, RNG, position and checkpoints of a supervised run over stored episodes."""
+
+    def __init__(self, ctx: TrainContext, cfg: Any, name: str) -> None:
+        self.ctx, self.cfg, self.name = ctx, cfg, name
+        self.device = torch.device(ctx.device)
+        self.policy = ctx.policy.to(self.device)
+        self.aux_tasks = {n: t.to(self.device) for n, t in ctx.aux_tasks.items()}
+        params = [p for p in self.policy.parameters() if p.requires_grad]
+        params += [p for t in self.aux_tasks.values() for p in t.parameters() if p.requires_grad]
+        if not params:
+            raise UserError(f"trainer={name}: the policy has no trainable parameters "
+                            "(stop/random/oracle are evaluated, not trained: set train=false)")
+        self.params = params
+        self.optimizer = torch.optim.Adam(params, lr=float(cfg.lr))
+        self.model = distributed.wrap(self.policy)  # DDP over several processes, the policy over one
+        self.aux_models = {n: distributed.wrap(t) for n, t in self.aux_tasks.items()}
+        self.rng = np.random.default_rng(int(ctx.seed))
+        self.epoch_rng: dict[str, Any] = self.rng.bit_generator.state  # what the epoch's shuffle came from
+        self.step = 0
+        self.position = {"iteration": 0, "epoch": 0, "batch": 0}  # the next update to run
+        self.entropy_coef = fusion_entropy_coef(ctx.cfg)
+        self._pass_valid = "valid" in inspect.signature(self.policy.sequence).parameters
+        self.resume()
+
+    # -- checkpoints ------------------------------------------------------------------------------
+
+    def resume(self) -> None:
+        latest = self.ctx.checkpoints.latest() if bool(self.ctx.cfg.get("resume", False)) else None
+        if latest is None:  # a fresh run never reuses another run's episodes
+            for old in own_rounds(self.ctx.run_dir):
+                shutil.rmtree(old, ignore_errors=True)
+            return
+        state = self.ctx.checkpoints.load(latest)
+        self.policy.load_state_dict(state["policy"])
+        for n, task in self.aux_tasks.items():
+            task.load_state_dict(state["aux"][n])
+        self.optimizer.load_state_dict(state["optimizer"])
+        trainer = state["trainer"]
+        if trainer.get("name") != self.name:
+            raise UserError(f"resume: the checkpoint {latest} was written by trainer {trainer.get('name')}, "
+                            f"not {self.name}")
+        self.step = int(trainer["step"])
+        self.position = {k: int(trainer[k]) for k in ("iteration", "epoch", "batch")}
+        torch.set_rng_state(state["rng"]["torch"])
+        self.rng.bit_generator.state = state["rng"]["numpy"]
+        self.epoch_rng = state["rng"]["numpy_epoch"]
+        np.random.set_state(tuple(state["rng"]["numpy_global"]))
+
+    def save(self) -> Path:
+        return self.ctx.checkpoints.save(self.step, {
+            "policy": self.policy.state_dict(),
+            "aux": {n: t.state_dict() for n, t in self.aux_tasks.items()},
+            "optimizer": self.optimizer.state_dict(),
+            "trainer": {"name": self.name, "step": self.step, **self.position},
+            "rng": {"torch": torch.get_rng_state(), "numpy": self.rng.bit_generator.state,
+                    "numpy_epoch": self.epoch_rng, "numpy_global": list(np.random.get_state())},
+        })
+
+    # -- one update -------------------------------------------------------------------------------
+
+    def update(self, batch: Rollout) -> dict[str, float]:
+        policy, model = self.policy, self.model
+        policy.train()
+        instruction = model.encode_instruction(batch.instructions)
+        kwargs = {"valid": batch.valid} if self._pass_valid else {}
+        out = model.sequence(batch.obs, instruction, batch.prev_actions(), batch.not_done, **kwargs)
+        weights = inflection_weights(batch.expert_actions, batch.valid, float(self.cfg.inflection_weight))
+        task_loss = imitation_loss(out.logits, batch.expert_actions, weights)
+        total = task_loss
+        logs = {"loss/task": float(task_loss.detach())}
+        extras: dict[str, Any] = {}
+        if "geodesic_distance" in batch.extras:
+            extras["progress_target"] = progress_target(batch.extras["geodesic_distance"], batch.not_done)
+        if "progress" in out.extras and "progress_target" in extras:
+            travelled = 1.0 - extras["progress_target"]
+            real = batch.valid & torch.isfinite(travelled)
+            pm = F.mse_loss(out.extras["progress"][real], travelled[real].to(out.extras["progress"].dtype))
+            total = total + float(policy.progress_monitor_alpha) * pm
+            logs["loss/progress_monitor"] = float(pm.detach())
+        aux_total, aux_logs = aux_objective(self.aux_models, out, actions=batch.actions,
+                                            not_done=batch.not_done, valid=batch.valid, extras=extras,
+                                            fusion_entropy_coef=self.entropy_coef)
+        total = total + aux_total
+        logs.update(aux_logs)
+        if not bool(torch.isfinite(total)):
+            latest = self.ctx.checkpoints.latest()
+            where = f"iteration {self.position['iteration']}, epoch {self.position['epoch']}"
+            kept = latest if latest is not None else "none"
+            raise UserError(f"trainer={self.name}: non-finite loss ({float(total.detach())}) at update "
+                            f"{self.step + 1} ({where}); last good checkpoint: {kept}")
+        self.optimizer.zero_grad(set_to_none=True)
+        total.backward()
+        if float(self.cfg.grad_clip) > 0:
+            norm = torch.nn.utils.clip_grad_norm_(self.params, float(self.cfg.grad_clip))
+            logs["grad_norm"] = float(norm)
+        self.optimizer.step()
+        logs["loss/total"] = float(total.detach())
+        return logs
+
+    def train_epochs(self, episodes: Sequence[Rollout], *, iteration: int, start_epoch: int, epochs: int,
+                     extra_logs: dict[str, float] | None = None) -> None:
+        """Epochs ``start_epoch..epochs-1`` of this iteration over ``episodes``, a checkpoint after each.
+
+        A run resumed in the middle of an epoch redraws that epoch's shuffle from the saved state
+        and skips the batches it had already trained on.
+        """
+        batch_size = int(self.cfg.batch_size)
+        if batch_size < 1:
+            raise UserError(f"trainer.batch_size must be >= 1, got {batch_size}")
+        for epoch in range(start_epoch, epochs):
+            skip = 0
+            if (self.position["iteration"], self.position["epoch"]) == (iteration, epoch):
+                skip = self.position["batch"]
+                if skip:
+                    self.rng.bit_generator.state = self.epoch_rng
+            self.epoch_rng = self.rng.bit_generator.state
+            order = self.rng.permutation(len(episodes))
+            batches = [order[s:s + batch_size] for s in range(0, len(order), batch_size)]
+            desc = f"{self.name} it {iteration} epoch {epoch + 1}/{epochs}"
+            with progress(len(batches), desc) as bar:
+                bar.advance(skip)
+                for index in range(skip, len(batches)):
+                    batch = Rollout.cat([episodes[i] for i in batches[index]]).to(self.device)
+                    logs = self.update(batch)
+                    self.step += 1
+                    self.position = {"iteration": iteration, "epoch": epoch, "batch": index + 1}
+                    logs.update({"train/iteration": float(iteration), "train/epoch": float(epoch)})
+                    if extra_logs:
+                        logs.update(extra_logs)
+                        extra_logs = None  # once per round: the first update after the collection
+                    self.ctx.logger.log_metrics(self.step, logs)
+                    bar.advance()
+                    bar.set(loss=logs["loss/total"])
+                    preemption.check(self.save)
+            self.position = {"iteration": iteration, "epoch": epoch + 1, "batch": 0}
+            self.save()
+
+    def finish(self) -> None:
+        """Training is over: the stored episodes are no longer needed (unless ``keep_data``)."""
+        if not bool(self.cfg.get("keep_data", False)):
+            for old in own_rounds(self.ctx.run_dir):
+                shutil.rmtree(old, ignore_errors=True)
+            with contextlib.suppress(OSError):  # other ranks' rounds may still be there
+                (Path(self.ctx.run_dir) / DATA_DIR).rmdir()
+
+
+class ImitationTrainer:
+    def __init__(self, cfg: Any) -> None:
+        self.cfg = cfg
+
+    def fit(self, ctx: TrainContext) -> None:
+        cfg = self.cfg
+        learner = Learner(ctx, cfg, "imitation")
+        if learner.position["epoch"] >= int(cfg.epochs):
+            return
+        count = int(cfg.num_episodes) or len(ctx.benchmark.episodes(ctx.benchmark.train_split))
+        episodes = collect_dataset(ctx, cfg, iteration=0, beta=1.0, num_episodes=count,
+                                   description="teacher forcing: expert episodes")
+        learner.train_epochs(episodes, iteration=0, start_epoch=learner.position["epoch"],
+                             epochs=int(cfg.epochs), extra_logs=episode_summary(episodes, "collect"))
+        learner.finish()
+
+
+def factory(cfg: Any, **_: Any) -> ImitationTrainer:
+    return ImitationTrainer(cfg)

@@ -1,0 +1,148 @@
+"""Rollouts over gymnasium vector envs and evaluation: every autoreset mode, every episode once."""
+
+from __future__ import annotations
+
+import functools
+import json
+
+import gymnasium
+import pytest
+import torch
+from agents_tiny import TinyNav, build_policy, one_thread
+from gymnasium.vector import AutoresetMode
+
+from vln.errors import UserError
+from vln.evaluation import evaluate, write_rxr_predictions
+from vln.plugins.policies.baselines import OraclePolicy
+from vln.rollout import Rollout, collect, load_episodes, make_vector_env, save_episodes
+
+single_thread = pytest.fixture(autouse=True)(one_thread)
+
+
+def _sync(benchmark, n, mode, split="train"):
+    fns = [functools.partial(benchmark.make_env, split, rank=i, world=n, seed=i) for i in range(n)]
+    return gymnasium.vector.SyncVectorEnv(fns, autoreset_mode=mode)
+
+
+def _collect(envs, policy, n, **kw):
+    try:
+        return collect(policy, envs, n, generator=torch.Generator().manual_seed(0), seed=0, **kw)
+    finally:
+        envs.close()
+
+
+def test_collect_shapes_masks_and_expert_labels():
+    benchmark = TinyNav()
+    r = _collect(make_vector_env(benchmark, "train", 2), OraclePolicy(4, 0), 5, beta=1.0)
+    T, B = r.num_steps, r.num_episodes
+    assert B == 5 and r.obs["rgb"].shape == (T, B, 9, 9, 3) and r.obs["rgb"].dtype == torch.uint8
+    assert r.obs["depth"].dtype == torch.float32
+    assert r.actions.shape == r.expert_actions.shape == r.rewards.shape == r.valid.shape == (T, B)
+    lengths = r.lengths
+    assert int(lengths.max()) == T
+    for b in range(B):
+        n = int(lengths[b])
+        assert r.valid[:n, b].all() and not r.valid[n:, b].any()
+        assert not r.not_done[0, b] and r.not_done[1:, b].all()
+        assert torch.equal(r.actions[:n, b], r.expert_actions[:n, b])  # beta = 1: the expert acts
+        assert int(r.actions[n - 1, b]) == 0  # ... and stops
+        d = r.extras["geodesic_distance"][:n, b]
+        assert bool((d[1:] <= d[:-1]).all())
+        assert torch.isnan(r.extras["geodesic_distance"][n:, b]).all()
+    assert [i["metrics"]["sr"] for i in r.infos] == [1.0] * B
+    # columns are (sub-env, episode) ordered: env 0 plays train episodes 0, 2, 4; env 1 plays 1, 3
+    assert [i["episode_id"] for i in r.infos] == ["t0", "t2", "t4", "t1", "t3"]
+    assert r.instructions[1] == benchmark.episodes("train")[2].instruction
+
+
+@pytest.mark.parametrize("mode", [AutoresetMode.SAME_STEP, AutoresetMode.DISABLED])
+def test_every_autoreset_mode_gives_the_same_rollout(mode):
+    """A greedy policy's episodes do not depend on how the vector env resets its sub-envs."""
+    benchmark = TinyNav(max_steps=12)
+    policy = build_policy("cma").eval()
+    ref = _collect(_sync(benchmark, 2, AutoresetMode.NEXT_STEP), policy, 7, deterministic=True)
+    other = _collect(_sync(benchmark, 2, mode), policy, 7, deterministic=True)
+    assert torch.equal(ref.actions, other.actions) and torch.equal(ref.valid, other.valid)
+    assert torch.equal(ref.obs["rgb"], other.obs["rgb"])
+    assert [i["episode_id"] for i in ref.infos] == [i["episode_id"] for i in other.infos]
+    assert [i["metrics"] for i in ref.infos] == [i["metrics"] for i in other.infos]
+
+
+def test_async_envs_give_what_sync_envs_give():
+    benchmark = TinyNav()
+    policy = build_policy("cma").eval()
+    sync = _collect(make_vector_env(benchmark, "train", 2, asynchronous=False), policy, 4)
+    asyn = _collect(make_vector_env(benchmark, "train", 2, asynchronous=True), policy, 4)
+    assert torch.equal(sync.actions, asyn.actions) and torch.equal(sync.obs["rgb"], asyn.obs["rgb"])
+
+
+def test_instruction_is_encoded_once_per_episode():
+    benchmark = TinyNav()
+    policy = build_policy("seq2seq").eval()
+    calls: list[int] = []
+    encode = policy.encode_instruction
+    policy.encode_instruction = lambda texts: (calls.append(len(texts)), encode(texts))[1]
+    r = _collect(make_vector_env(benchmark, "train", 2, asynchronous=False), policy, 6)
+    assert sum(calls) == 6 == r.num_episodes
+
+
+def test_split_cat_and_files_round_trip(tmp_path):
+    benchmark = TinyNav()
+    r = _collect(make_vector_env(benchmark, "train", 1), OraclePolicy(4, 0), 4, beta=1.0)
+    parts = r.split()
+    assert [p.num_steps for p in parts] == r.lengths.tolist()
+    again = Rollout.cat(parts)
+    assert torch.equal(again.actions, r.actions) and torch.equal(again.obs["rgb"], r.obs["rgb"])
+    save_episodes(tmp_path / "eps.safetensors", parts)
+    loaded = load_episodes(tmp_path / "eps.safetensors")
+    back = Rollout.cat(loaded)
+    for field in ("actions", "expert_actions", "rewards", "not_done", "valid"):
+        assert torch.equal(getattr(back, field), getattr(r, field)), field
+    assert torch.equal(back.obs["depth"], r.obs["depth"])
+    assert torch.allclose(back.extras["geodesic_distance"], r.extras["geodesic_distance"], equal_nan=True)
+    assert back.instructions == r.instructions and back.infos == r.infos
+    (tmp_path / "bad.safetensors").write_bytes(b"\x00" * 12)
+    with pytest.raises(UserError, match="corrupt"):
+        load_episodes(tmp_path / "bad.safetensors")
+
+
+def test_evaluate_plays_every_episode_once_whatever_num_envs():
+    benchmark = TinyNav(val=7)
+    policy = build_policy("cma")
+    one, rec_one = evaluate(policy, benchmark, "val", num_envs=1)
+    three, rec_three = evaluate(policy, benchmark, "val", num_envs=3)
+    assert [r["episode_id"] for r in rec_one] == [e.episode_id for e in benchmark.episodes("val")]
+    assert rec_one == rec_three and one == three
+    assert set(one) == {"sr", "ne", "pl"}
+    assert set(rec_one[0]) == {"episode_id", "instruction_id", "metrics", "path", "steps"}
+    assert policy.training  # evaluation restores the mode it found
+    few, rec_few = evaluate(policy, benchmark, "val", num_envs=2, max_episodes=3)
+    assert [r["episode_id"] for r in rec_few] == ["v0", "v1", "v2"]
+
+
+def test_sampled_evaluation_repeats_with_its_seed():
+    benchmark = TinyNav(val=6)
+    policy = build_policy("seq2seq")
+    a = evaluate(policy, benchmark, "val", deterministic=False, seed=4)[1]
+    b = evaluate(policy, benchmark, "val", deterministic=False, seed=4)[1]
+    c = evaluate(policy, benchmark, "val", deterministic=False, seed=5)[1]
+    assert a == b and a != c
+
+
+def test_evaluate_catches_an_env_that_skips_episodes():
+    class Shuffling(TinyNav):
+        def make_env(self, split, *, rank=0, world=1, seed=0, shuffle=False):
+            return super().make_env(split, rank=rank, world=world, seed=seed, shuffle=True)
+
+    with pytest.raises(UserError, match="was due"):
+        evaluate(OraclePolicy(4, 0), Shuffling(val=8), "val")
+
+
+def test_rxr_predictions_file(tmp_path):
+    records = [{"instruction_id": "12", "path": [[0.0, 0.0, 1.0]]},
+               {"instruction_id": "3", "path": [[1.0, 0.0, 0.0], [2.0, 0.0, 0.0]]},
+               {"instruction_id": "7", "path": None}]
+    assert write_rxr_predictions(records, tmp_path / "p.jsonl") == 2
+    lines = [json.loads(x) for x in (tmp_path / "p.jsonl").read_text().splitlines()]
+    assert lines == [{"instruction_id": 3, "path": [[1.0, 0.0, 0.0], [2.0, 0.0, 0.0]]},
+                     {"instruction_id": 12, "path": [[0.0, 0.0, 1.0]]}]

@@ -1,0 +1,213 @@
+"""Imitation and DAgger: the loss learns, β follows p^i, a killed run resumes to the same result."""
+
+from __future__ import annotations
+
+import math
+
+import pytest
+import torch
+from agents_tiny import ListLogger, TinyNav, build_policy, make_ctx, one_thread
+from omegaconf import OmegaConf
+from torch import nn
+
+from vln.errors import UserError
+from vln.evaluation import evaluate
+from vln.plugins.trainers import DaggerConfig, ImitationConfig
+from vln.plugins.trainers.dagger import DaggerTrainer, beta_schedule
+from vln.plugins.trainers.imitation import (
+    DATA_DIR,
+    ImitationTrainer,
+    imitation_loss,
+    inflection_weights,
+    load_round,
+)
+
+single_thread = pytest.fixture(autouse=True)(one_thread)
+
+
+class NoisyAux(nn.Module):
+    """An aux task drawing from the global torch RNG (as the real ones subsample), so resuming
+    must restore that RNG; optionally NaN from its ``nan_after``-th call."""
+
+    loss_factor, num_steps, subsample_rate = 0.1, 1, 0.5
+
+    def __init__(self, belief_size: int, nan_after: int = 0) -> None:
+        super().__init__()
+        self.head = nn.Linear(belief_size, 1)
+        self.calls, self.nan_after = 0, nan_after
+
+    def loss(self, beliefs, visual, actions, not_done, valid, extras):
+        self.calls += 1
+        keep = valid & (torch.rand(valid.shape) < self.subsample_rate)
+        value = self.head(beliefs[keep]).pow(2).mean() if bool(keep.any()) else beliefs.sum() * 0.0
+        if self.nan_after and self.calls >= self.nan_after:
+            value = value * float("nan")
+        return value, {"kept": float(keep.sum())}
+
+
+def _dagger(**kw):
+    return DaggerTrainer(OmegaConf.structured(DaggerConfig(**{"iterations": 2, "update_size": 8, "epochs": 2,
+                                                              "batch_size": 4, "p": 0.5, **kw})))
+
+
+def test_inflection_weights_and_the_per_episode_loss():
+    expert = torch.tensor([[1, 3], [1, 3], [2, 3], [2, -1], [0, 0]])
+    valid = torch.tensor([[True, True]] * 4 + [[True, False]])
+    w = inflection_weights(expert, valid, 3.2)
+    assert torch.allclose(w[:, 0], torch.tensor([3.2, 1.0, 3.2, 1.0, 3.2]))
+    assert torch.allclose(w[:, 1], torch.tensor([3.2, 1.0, 1.0, 0.0, 0.0]))  # missing label, padding
+    assert torch.equal(inflection_weights(expert, valid, 1.0), valid.float() * (expert >= 0).float())
+    uniform = torch.zeros(5, 2, 4)
+    assert math.isclose(float(imitation_loss(uniform, expert, w)), math.log(4), rel_tol=1e-6)
+    # each episode is normalised by its own weight, then episodes are averaged
+    logits = torch.zeros(5, 2, 4)
+    logits[:, 0, :] = torch.tensor([0.0, 10.0, 10.0, 0.0])  # column 0: right at t0..3 only up to a tie
+    ce0 = torch.nn.functional.cross_entropy(logits[:, 0], expert[:, 0], reduction="none")
+    expected = ((w[:, 0] * ce0).sum() / w[:, 0].sum() + math.log(4)) / 2
+    assert math.isclose(float(imitation_loss(logits, expert, w)), float(expected), rel_tol=1e-6)
+
+
+def test_beta_is_p_to_the_iteration():
+    assert [beta_schedule(0.75, i) for i in range(3)] == [1.0, 0.75, 0.5625]
+    assert [beta_schedule(0.0, i) for i in range(3)] == [0.0, 0.0, 0.0]
+    assert [beta_schedule(1.0, i) for i in range(3)] == [1.0, 1.0, 1.0]
+    with pytest.raises(UserError, match=r"\[0, 1\]"):
+        _dagger(p=1.5)
+
+
+def test_imitation_loss_decreases_and_checkpoints_every_epoch(tmp_path):
+    benchmark = TinyNav(train=32, val=8)
+    policy = build_policy("cma")
+    logger = ListLogger()
+    trainer = ImitationTrainer(OmegaConf.structured(ImitationConfig(epochs=6, batch_size=4, lr=3e-3)))
+    trainer.fit(make_ctx(tmp_path, policy, benchmark, logger=logger))
+    losses = logger.series("loss/task")
+    assert len(losses) == 6 * 8
+    assert sum(losses[-8:]) / 8 < 0.75 * sum(losses[:8]) / 8
+    assert logger.series("loss/total") == losses  # no aux task: the total is the task loss
+    assert logger.records[0][1]["collect/sr"] == 1.0  # the expert's episodes
+    assert not (tmp_path / DATA_DIR).exists()  # the episodes go once training is over
+    ckpt = make_ctx(tmp_path, policy, benchmark).checkpoints
+    assert ckpt.latest() is not None and ckpt.load()["trainer"] == {"name": "imitation", "step": 48,
+                                                                     "iteration": 0, "epoch": 6, "batch": 0}
+
+
+def test_dagger_aggregates_rounds_with_decaying_beta(tmp_path):
+    benchmark = TinyNav(train=32)
+    logger = ListLogger()
+    _dagger(iterations=3, keep_data=True).fit(make_ctx(tmp_path, build_policy("seq2seq"), benchmark,
+                                                       logger=logger))
+    assert logger.series("dagger/beta") == [1.0, 0.5, 0.25]
+    assert logger.series("dagger/episodes") == [8.0, 16.0, 24.0]
+    rounds = [load_round(tmp_path, i) for i in range(3)]
+    assert [len(r) for r in rounds] == [8, 8, 8]
+    # round 0 is pure teacher forcing; later rounds contain the policy's own (non-expert) actions
+    assert all(torch.equal(e.actions, e.expert_actions) for e in rounds[0])
+    assert any(not torch.equal(e.actions, e.expert_actions) for e in rounds[2])
+    assert len(logger.series("loss/task")) == 2 * (2 + 4 + 6)
+
+
+class Killed(Exception):
+    pass
+
+
+class KillAt(ListLogger):
+    def __init__(self, step: int) -> None:
+        super().__init__()
+        self.kill_step = step
+
+    def log_metrics(self, step, metrics):
+        if step == self.kill_step:
+            raise Killed(step)
+        super().log_metrics(step, metrics)
+
+
+@pytest.mark.parametrize("kill_step", [10])  # iteration 1, epoch 1: resumes after a round and an epoch
+def test_a_killed_run_resumes_to_the_uninterrupted_result(tmp_path, kill_step):
+    benchmark = TinyNav(train=24, val=8)
+
+    def run(run_dir, logger, resume, seed=0):
+        policy = build_policy("cma", seed=seed)
+        aux = {"noisy": NoisyAux(policy.belief_size)}
+        torch.manual_seed(123)  # what seed_everything does before fit in vln.experiment
+        ctx = make_ctx(run_dir, policy, benchmark, resume=resume, aux_tasks=aux, logger=logger)
+        _dagger().fit(ctx)
+        return policy, aux["noisy"]
+
+    whole, whole_aux = run(tmp_path / "a", ListLogger(), resume=False)
+    with pytest.raises(Killed):
+        run(tmp_path / "b", KillAt(kill_step), resume=False)
+    resumed, resumed_aux = run(tmp_path / "b", ListLogger(), resume=True, seed=1)  # other init: loaded
+    a, b = whole.state_dict(), resumed.state_dict()
+    assert all(torch.equal(a[k], b[k]) for k in a)
+    assert torch.equal(whole_aux.head.weight, resumed_aux.head.weight)
+    assert evaluate(whole, benchmark, "val") == evaluate(resumed, benchmark, "val")
+
+
+def test_a_preempted_run_checkpoints_mid_epoch_and_resumes_exactly(tmp_path, monkeypatch):
+    from vln import preemption
+
+    benchmark = TinyNav(train=24, val=8)
+
+    def run(run_dir, resume, stop_at=0, seed=0):
+        updates = []
+        monkeypatch.setattr(preemption, "requested", lambda: (updates.append(1), len(updates) == stop_at)[1])
+        policy = build_policy("seq2seq", seed=seed)
+        aux = {"noisy": NoisyAux(policy.belief_size)}
+        torch.manual_seed(123)
+        _dagger().fit(make_ctx(run_dir, policy, benchmark, resume=resume, aux_tasks=aux))
+        return policy
+
+    whole = run(tmp_path / "a", False)
+    with pytest.raises(preemption.Preempted):
+        run(tmp_path / "b", False, stop_at=6)  # iteration 1, epoch 0, after its 2nd of 4 batches
+    state = make_ctx(tmp_path / "b", whole, benchmark).checkpoints.load()
+    assert state["trainer"] == {"name": "dagger", "step": 6, "iteration": 1, "epoch": 0, "batch": 2}
+    resumed = run(tmp_path / "b", True, seed=1)
+    a, b = whole.state_dict(), resumed.state_dict()
+    assert all(torch.equal(a[k], b[k]) for k in a)
+
+
+def test_a_nan_loss_names_the_update_and_keeps_the_last_checkpoint(tmp_path):
+    benchmark = TinyNav(train=16)
+    policy = build_policy("cma")
+    noisy = NoisyAux(policy.belief_size, nan_after=6)
+    ctx = make_ctx(tmp_path, policy, benchmark, aux_tasks={"noisy": noisy})
+    trainer = ImitationTrainer(OmegaConf.structured(ImitationConfig(epochs=3, batch_size=4)))
+    with pytest.raises(UserError, match=r"non-finite loss .* at update 6 .*step_000000004"):
+        trainer.fit(ctx)
+    assert ctx.checkpoints.latest().name == "step_000000004"
+
+
+@pytest.mark.parametrize("frozen", ["all", "backbone"])
+def test_frozen_visual_features_are_stored_instead_of_images(tmp_path, frozen):
+    benchmark = TinyNav(train=8)
+    policy = build_policy("cma", vision=frozen)
+    assert policy.visual_frozen
+    before = {k: v.clone() for k, v in policy.visual_encoder.state_dict().items()}
+    cfg = ImitationConfig(epochs=1, batch_size=4, lr=1e-2, keep_data=True)
+    ImitationTrainer(OmegaConf.structured(cfg)).fit(make_ctx(tmp_path, policy, benchmark))
+    stored = load_round(tmp_path, 0)[0].obs
+    assert "rgb" not in stored and "depth" not in stored
+    assert all(k.startswith("visual_feats/") for k in stored)
+    after = policy.visual_encoder.state_dict()
+    assert torch.equal(before["rgb.weight"], after["rgb.weight"])  # frozen backbone untouched
+    assert torch.equal(before["head.weight"], after["head.weight"]) == (frozen == "all")
+    assert not build_policy("cma").visual_frozen
+
+
+def test_progress_monitor_and_aux_tasks_add_to_the_loss(tmp_path):
+    from vln.plugins.auxtasks.progress import factory as progress_factory
+
+    benchmark = TinyNav(train=8)
+    policy = build_policy("cma", progress_monitor=True, aux={"progress": {}})
+    task = progress_factory(OmegaConf.create({"name": "progress", "loss_factor": 0.2, "subsample_rate": 1.0,
+                                              "hidden_size": 8}),
+                            belief_size=policy.belief_size, visual_size=policy.visual_size, num_actions=4)
+    logger = ListLogger()
+    ImitationTrainer(OmegaConf.structured(ImitationConfig(epochs=1, batch_size=4))).fit(
+        make_ctx(tmp_path, policy, benchmark, aux_tasks={"progress": task}, logger=logger))
+    step, metrics = logger.records[0]
+    expected = {"loss/task", "loss/total", "loss/progress_monitor", "aux/progress", "fusion/entropy"}
+    assert expected <= set(metrics)
+    assert metrics["loss/total"] != metrics["loss/task"]
