@@ -181,3 +181,23 @@ def test_baselines_work_on_81_actions_with_stop_last():
     assert len(set(draws.logits.argmax(-1).tolist())) > 60
     with pytest.raises(UserError, match="no STOP"):
         stop_index(OmegaConf.create({"name": "x", "action_names": ["A", "B"]}))
+
+
+@pytest.mark.parametrize("kind", ["cma", "seq2seq"])
+def test_padding_steps_are_not_encoded_and_change_nothing(kind):
+    from vln.rollout import Rollout
+
+    rollout = Rollout.cat(_rollout(4).split())
+    assert not bool(rollout.valid.all())
+    policy = build_policy(kind).eval()
+    calls = []
+    encoder = policy.visual_encoder
+    original = encoder.forward
+    encoder.forward = lambda obs: (calls.append(obs["rgb"].shape[0]), original(obs))[1]
+    with torch.no_grad():
+        instruction = policy.encode_instruction(rollout.instructions)
+        full = policy.sequence(rollout.obs, instruction, rollout.prev_actions(), rollout.not_done)
+        real = policy.sequence(rollout.obs, instruction, rollout.prev_actions(), rollout.not_done,
+                               valid=rollout.valid)
+    assert calls == [rollout.num_steps * rollout.num_episodes, int(rollout.valid.sum())]
+    assert torch.allclose(full.logits[rollout.valid], real.logits[rollout.valid], atol=1e-6)

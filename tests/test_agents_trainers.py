@@ -211,3 +211,25 @@ def test_progress_monitor_and_aux_tasks_add_to_the_loss(tmp_path):
     expected = {"loss/task", "loss/total", "loss/progress_monitor", "aux/progress", "fusion/entropy"}
     assert expected <= set(metrics)
     assert metrics["loss/total"] != metrics["loss/task"]
+
+
+def test_batches_group_similar_lengths_and_cover_the_epoch_once():
+    import numpy as np
+
+    from vln.plugins.trainers.imitation import length_buckets
+
+    class Lengths(list):
+        @property
+        def lengths(self):
+            return list(self)
+
+    episodes = Lengths(np.random.default_rng(0).integers(5, 100, size=203).tolist())
+    batches = length_buckets(np.random.default_rng(1), episodes, 4)
+    flat = np.concatenate(batches)
+    assert sorted(flat.tolist()) == list(range(203))
+    spread = np.mean([np.ptp([episodes[i] for i in b]) for b in batches])
+    shuffled = np.random.default_rng(2).permutation(203)
+    random_spread = np.mean([np.ptp([episodes[i] for i in shuffled[s:s + 4]]) for s in range(0, 203, 4)])
+    assert spread < 0.5 * random_spread
+    again = length_buckets(np.random.default_rng(1), episodes, 4)
+    assert all(np.array_equal(a, b) for a, b in zip(batches, again, strict=True))

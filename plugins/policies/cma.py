@@ -73,7 +73,7 @@ class CMAPolicy(RecurrentPolicy):
     def _forward(self, obs: dict[str, Tensor], instruction: tuple[Tensor, Tensor], state: dict[str, Tensor],
                  prev_action: Tensor, not_done: Tensor, valid: Tensor | None) -> PolicyOutput:
         text, text_mask = instruction
-        visual = self._encode_visual(obs)
+        visual = self._encode_visual(obs, valid)
         embedded = torch.cat([self.visual_linear[m](visual[m][1]) for m in self.modalities], -1)
         prev = self.prev_action_embedding((prev_action + 1) * not_done.long())
         new_state: dict[str, Any] = {"rnn": []}

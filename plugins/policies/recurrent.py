@@ -120,12 +120,28 @@ class RecurrentPolicy(nn.Module, ABC):
             return self.visual_encoder.from_frozen_features(stored)
         return {m: (stored[f"{m}/spatial"], stored[f"{m}/pooled"]) for m in self.modalities}
 
-    def _encode_visual(self, obs: dict[str, Tensor]) -> dict[str, tuple[Tensor, Tensor]]:
-        """(T, B, ...) obs -> {modality: (spatial (T, B, N, D), pooled (T, B, D))}."""
+    def _encode_visual(self, obs: dict[str, Tensor], valid: Tensor | None = None
+                       ) -> dict[str, tuple[Tensor, Tensor]]:
+        """(T, B, ...) obs -> {modality: (spatial (T, B, N, D), pooled (T, B, D))}.
+
+        With ``valid`` the encoder sees only the real steps (padding is a third of a batch of
+        whole episodes, and the CNN is most of the cost); padded positions get zeros.
+        """
         steps, batch = next(iter(obs.values())).shape[:2]
-        out = self._encoder_outputs({k: v.flatten(0, 1) for k, v in obs.items()})
-        return {m: (out[m][0].unflatten(0, (steps, batch)), out[m][1].unflatten(0, (steps, batch)))
-                for m in self.modalities}
+        if valid is None or bool(valid.all()):
+            out = self._encoder_outputs({k: v.flatten(0, 1) for k, v in obs.items()})
+            return {m: (out[m][0].unflatten(0, (steps, batch)), out[m][1].unflatten(0, (steps, batch)))
+                    for m in self.modalities}
+        out = self._encoder_outputs({k: v[valid] for k, v in obs.items()})
+        result = {}
+        for m in self.modalities:
+            spatial, pooled = out[m]
+            full_spatial = spatial.new_zeros(steps, batch, *spatial.shape[1:])
+            full_pooled = pooled.new_zeros(steps, batch, *pooled.shape[1:])
+            full_spatial[valid] = spatial
+            full_pooled[valid] = pooled
+            result[m] = (full_spatial, full_pooled)
+        return result
 
     @torch.no_grad()
     def cache_visual(self, obs: dict[str, Tensor], chunk: int = 256) -> dict[str, Tensor]:

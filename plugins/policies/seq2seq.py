@@ -58,7 +58,7 @@ class Seq2SeqPolicy(RecurrentPolicy):
     def _forward(self, obs: dict[str, Tensor], instruction: tuple[Tensor, Tensor], state: dict[str, Tensor],
                  prev_action: Tensor, not_done: Tensor, valid: Tensor | None) -> PolicyOutput:
         steps = not_done.shape[0]
-        visual = self._encode_visual(obs)
+        visual = self._encode_visual(obs, valid)
         embedded = torch.cat([self.visual_linear[m](visual[m][1]) for m in self.modalities], -1)
         parts = [instruction[0][:, 0].unsqueeze(0).expand(steps, -1, -1), embedded]
         if self.prev_action_embedding is not None:

@@ -198,6 +198,28 @@ def episode_summary(episodes: Aggregate, prefix: str) -> dict[str, float]:
     return out
 
 
+BUCKET = 16  # batches per block whose episodes are sorted by length
+
+
+def length_buckets(rng: np.random.Generator, episodes: Sequence[Rollout],
+                   batch_size: int) -> list[np.ndarray]:
+    """A shuffled epoch in batches of episodes of similar length (VLN-CE's block shuffle).
+
+    Batches are padded to their longest episode, so random batches waste a third of the compute
+    on padding; sorting blocks of ``BUCKET`` batches by length and shuffling the batches keeps the
+    order random while episodes in a batch are about as long as each other.
+    """
+    lengths = np.asarray(getattr(episodes, "lengths", None) or [ep.num_steps for ep in episodes])
+    order = rng.permutation(len(lengths))
+    block = batch_size * BUCKET
+    batches = []
+    for s in range(0, len(order), block):
+        chunk = order[s:s + block]
+        chunk = chunk[np.argsort(lengths[chunk], kind="stable")]
+        batches += [chunk[i:i + batch_size] for i in range(0, len(chunk), batch_size)]
+    return [batches[i] for i in rng.permutation(len(batches))]
+
+
 class Learner:
     """Optimizer, RNG, position and checkpoints of a supervised run over stored episodes."""
 
@@ -315,8 +337,7 @@ class Learner:
                 if skip:
                     self.rng.bit_generator.state = self.epoch_rng
             self.epoch_rng = self.rng.bit_generator.state
-            order = self.rng.permutation(len(episodes))
-            batches = [order[s:s + batch_size] for s in range(0, len(order), batch_size)]
+            batches = length_buckets(self.rng, episodes, batch_size)
             desc = f"{self.name} it {iteration} epoch {epoch + 1}/{epochs}"
             with progress(len(batches), desc) as bar:
                 bar.advance(skip)
