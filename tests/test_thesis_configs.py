@@ -74,7 +74,7 @@ def test_embedded_rows(name, monkeypatch):
         assert '"model_type": "bert"' in (find_packaged_minilm() / "config.json").read_text()
     if encoder == "roberta":  # never a silent stand-in: the real name, found locally or failing
         assert cfg["encoder"]["model"] == "roberta-base"
-        assert cfg["encoder"]["mlm"]["steps"] == (300 if name == "roberta_ft" else 0)
+        assert cfg["encoder"]["mlm"]["steps"] == (40 if name == "roberta_ft" else 0)
     if policy == "cma":
         assert cfg["policy"]["hidden_size"] == 256 and cfg["encoder"]["mode"] == "frozen"
         assert cfg["aux_fusion"] == "attention"

@@ -1,6 +1,6 @@
 # @package _global_
 # profile=embedded (the default): the thesis sweep (experiment=thesis/*) on the embedded benchmark
-# (env=rooms), sized for a 2-core CPU: one seed of the eleven rows in under an hour.
+# (env=rooms), sized for a 2-core CPU (one seed of the rows but RoBERTa's: 45 min here, README).
 #
 # A profile comes before the experiment in the defaults list, so an experiment or the command line
 # can override any of it. This one only fills the `profile` node that the thesis experiments read
@@ -20,10 +20,13 @@ profile:
   # The "starter-code checkpoint" row evaluates a checkpoint trained elsewhere, with no training.
   # The fallback text is what that row's error says when none is given.
   starter_checkpoint: ${oc.env:VLN_STARTER_CHECKPOINT,'none given (set VLN_STARTER_CHECKPOINT or checkpoint=PATH)'}
-  mlm:                     # roberta_ft: masked-LM fine-tuning on the training instructions
-    steps: 300
+  # roberta_ft: masked-LM fine-tuning on the training instructions. One roberta-base step on 8
+  # instructions costs ~10 s of one CPU core, so this is a short fine-tune (320 instructions,
+  # a quarter of the training split, once); raise it with profile.mlm.steps.
+  mlm:
+    steps: 40
     lr: 5.0e-5
-    batch_size: 16
+    batch_size: 8
   cma:                     # the CMA of every trained row: the CPU-sized defaults
     hidden_size: 256
     instruction_hidden_size: 64
