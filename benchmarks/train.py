@@ -1,18 +1,21 @@
 """Training throughput and memory of the default agent (CMA on env=rooms, lstm + cnn encoders).
 
-    python benchmarks/train.py [--batches 1 8 16] [--updates 6] [--eval-episodes 20]
+    python benchmarks/train.py [--batches 1 8 16] [--updates 6] [--eval-episodes 20] [--busy-threads 1 2]
                                [--checkpoint RUN_DIR/checkpoints/final] [overrides...]
 
-Figures: training frames/s (teacher-forced sequence-mode updates: forward, backward, Adam step, over
-padded batches of whole expert episodes; frames = real steps) and the peak RSS of a process that
-trains at each batch size; then evaluation episodes/s and steps/s (greedy decoding, every metric)
-with 1 and 2 environment processes, for the policy of ``--checkpoint`` (a trained agent stops
-where it thinks the goal is; an untrained one wanders to the 500-step limit, so without a
-checkpoint only steps/s is meaningful). Each batch size runs in its own process so its peak RSS is
-its own. The components are the
-composed default config of ``vln run`` (Hydra overrides after the options apply, e.g.
+Figures: training frames/s (the trainers' own update, ``imitation.Learner.update``: sequence-mode
+forward over a batch of whole expert episodes, inflection-weighted loss, backward, Adam step;
+frames = real steps, padding excluded) and the peak RSS of a process that trains at each batch
+size; then evaluation episodes/s and steps/s (greedy decoding, every metric) with 1 and 2
+environment processes, for the policy of ``--checkpoint`` (a trained agent stops where it thinks
+the goal is; an untrained one wanders to the 500-step limit, so without a checkpoint only steps/s
+is meaningful). Each batch size runs in its own process so its peak RSS is its own. The components
+are the composed default config of ``vln run`` (Hydra overrides after the options apply, e.g.
 ``env.resolution=128``). The thesis trained at batch 1 because that is what fit its 8 GB GPU; the
 table shows how far a CPU machine's RAM goes.
+
+``--busy-threads`` repeats the batch-5 training figure with 1 and 2 torch threads while another
+process spins on one core (a shared machine): why the default ``num_threads`` is 1.
 """
 
 from __future__ import annotations
@@ -58,41 +61,57 @@ def build(cfg: Any) -> tuple[Any, Any]:
     return benchmark, policy
 
 
+class _Quiet:
+    def log_metrics(self, step: int, metrics: dict[str, float]) -> None:
+        pass
+
+
 def worker(args: argparse.Namespace) -> None:
-    """One batch size in this process: updates over the stored episodes, then peak RSS."""
+    """One batch size in this process: the trainer's updates over stored episodes, then peak RSS."""
     import torch
 
-    from vln.plugins.trainers.imitation import imitation_loss, inflection_weights
-    from vln.rollout import Rollout, load_episodes
+    from vln.checkpoints import CheckpointManager
+    from vln.interfaces import TrainContext
+    from vln.plugins.trainers.imitation import Learner
+    from vln.rollout import EpisodeFile, Rollout
 
     torch.set_num_threads(args.threads)
     torch.manual_seed(0)
-    _, policy = build(compose(args.overrides))
-    episodes = load_episodes(args.data)
-    optimizer = torch.optim.Adam([p for p in policy.parameters() if p.requires_grad], lr=2.5e-4)
-    policy.train()
+    cfg = compose(args.overrides)
+    benchmark, policy = build(cfg)
+    episodes = EpisodeFile(args.data)
+    with tempfile.TemporaryDirectory() as run_dir:
+        ctx = TrainContext(cfg=cfg, benchmark=benchmark, policy=policy, aux_tasks={}, logger=_Quiet(),
+                           run_dir=Path(run_dir), checkpoints=CheckpointManager(run_dir), seed=0)
+        learner = Learner(ctx, cfg.trainer, "benchmark")
 
-    def update(batch: Rollout) -> None:
-        instruction = policy.encode_instruction(batch.instructions)
-        out = policy.sequence(batch.obs, instruction, batch.prev_actions(), batch.not_done)
-        loss = imitation_loss(out.logits, batch.expert_actions,
-                              inflection_weights(batch.expert_actions, batch.valid, 3.2))
-        optimizer.zero_grad(set_to_none=True)
-        loss.backward()
-        optimizer.step()
+        def batch(u: int) -> Rollout:
+            return Rollout.cat([episodes[(u * args.batch + i) % len(episodes)] for i in range(args.batch)])
 
-    batches = [Rollout.cat([episodes[(u * args.batch + i) % len(episodes)] for i in range(args.batch)])
-               for u in range(args.updates + 1)]
-    update(batches[0])  # warm-up: allocator, lazy imports
-    start, frames = time.perf_counter(), 0
-    for batch in batches[1:]:
-        update(batch)
-        frames += int(batch.valid.sum())
-    seconds = time.perf_counter() - start
+        learner.update(batch(0))  # warm-up: allocator, lazy imports
+        seconds, frames = 0.0, 0
+        for u in range(1, args.updates + 1):
+            b = batch(u)
+            start = time.perf_counter()
+            learner.update(b)
+            seconds += time.perf_counter() - start
+            frames += int(b.valid.sum())
     rss_mb = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
     print(json.dumps({"batch": args.batch, "frames_per_s": frames / seconds, "frames": frames,
                       "seconds": seconds, "peak_rss_mb": rss_mb,
                       "mean_steps": frames / (args.updates * args.batch)}))
+
+
+def _spin() -> None:
+    while True:
+        pass
+
+
+def _train_row(args: argparse.Namespace, data: Path, batch: int, threads: int) -> dict[str, Any]:
+    command = [sys.executable, __file__, "--worker", "--batch", str(batch), "--data", str(data),
+               "--updates", str(args.updates), "--threads", str(threads), *args.overrides]
+    out = subprocess.run(command, capture_output=True, text=True, check=True)
+    return json.loads(out.stdout.strip().splitlines()[-1])
 
 
 def main() -> None:
@@ -102,6 +121,8 @@ def main() -> None:
     parser.add_argument("--updates", type=int, default=6)
     parser.add_argument("--eval-episodes", type=int, default=20)
     parser.add_argument("--threads", type=int, default=1, help="torch intra-op threads")
+    parser.add_argument("--busy-threads", type=int, nargs="*", default=[],
+                        help="thread counts to time at batch 5 beside a process spinning on one core")
     parser.add_argument("--checkpoint", default="", help="policy weights for the evaluation figures")
     parser.add_argument("--worker", action="store_true", help=argparse.SUPPRESS)
     parser.add_argument("--batch", type=int, default=1, help=argparse.SUPPRESS)
@@ -140,11 +161,22 @@ def main() -> None:
         print("| batch (episodes) | train frames/s | peak RSS MB |")
         print("|---:|---:|---:|")
         for batch in args.batches:
-            command = [sys.executable, __file__, "--worker", "--batch", str(batch), "--data", str(data),
-                       "--updates", str(args.updates), "--threads", str(args.threads), *args.overrides]
-            out = subprocess.run(command, capture_output=True, text=True, check=True)
-            row = json.loads(out.stdout.strip().splitlines()[-1])
+            row = _train_row(args, data, batch, args.threads)
             print(f"| {batch} | {row['frames_per_s']:.0f} | {row['peak_rss_mb']:.0f} |", flush=True)
+        if args.busy_threads:
+            import multiprocessing
+
+            spinner = multiprocessing.Process(target=_spin, daemon=True)
+            spinner.start()
+            try:
+                rows = {t: _train_row(args, data, 5, t) for t in args.busy_threads}
+            finally:
+                spinner.terminate()
+            base = rows[args.busy_threads[0]]["frames_per_s"]
+            print("| threads, one core busy | train frames/s (batch 5) | ratio |")
+            print("|---:|---:|---:|")
+            for t, row in rows.items():
+                print(f"| {t} | {row['frames_per_s']:.0f} | {row['frames_per_s'] / base:.2f} |", flush=True)
     if args.checkpoint:
         from vln.checkpoints import load_checkpoint
 

@@ -13,7 +13,10 @@ defaults:
 
 seed: 0
 device: cpu
-num_threads: null          # torch intra-op threads; null = torch's default
+# torch intra-op threads; null = torch's default (one per core). 1 by default: the CPU-sized
+# models gain little from a second thread, and with another process on the second core two
+# threads train at 0.55x the speed of one (benchmarks/README.md, "Training").
+num_threads: 1
 train: true                # false: evaluate `checkpoint` only (what `vln eval` sets)
 checkpoint: null           # weights to start from (a checkpoint dir)
 resume: false              # continue the latest checkpoint of this run dir

@@ -26,7 +26,13 @@ from vln.plugins.trainers.bandit import BanditTrainer, immediate_reward
 from vln.plugins.trainers.dqn import DQNTrainer, EpsilonGreedy, Replay, epsilon_at
 from vln.plugins.trainers.oracle_planner import OraclePlannerTrainer
 from vln.plugins.trainers.reinforce import ReinforceTrainer, returns_to_go
-from vln.plugins.trainers.supervised import BEST, SupervisedTrainer, grouped
+from vln.plugins.trainers.supervised import (
+    BEST,
+    SupervisedTrainer,
+    grouped,
+    imitation_loss,
+    step_minibatches,
+)
 from vln.rollout import Rollout
 
 single_thread = pytest.fixture(autouse=True)(one_thread)
@@ -121,6 +127,46 @@ def test_bandit_uses_the_immediate_reward_and_reinforce_the_return():
                     infos=[{}, {}])
     torch.testing.assert_close(immediate_reward(batch), torch.tensor([[1.0, -1.0], [2.0, 0.5], [3.0, 0.0]]))
     torch.testing.assert_close(returns_to_go(batch), torch.tensor([[6.0, -0.5], [5.0, 0.5], [3.0, 0.0]]))
+
+
+def test_step_minibatches_mix_episodes_and_use_every_step_once():
+    """Misra-style minibatches: every valid step of the rollout lands in exactly one minibatch of
+    at most ``steps``, padding never does, and a minibatch mixes episodes."""
+    lengths = [5, 2, 7, 4]
+    valid = torch.zeros(7, 4, dtype=torch.bool)
+    for b, n in enumerate(lengths):
+        valid[:n, b] = True
+    zeros = torch.zeros(7, 4, dtype=torch.long)
+    rollout = Rollout(obs={"x": torch.arange(28).view(7, 4)}, instructions=list("abcd"),
+                      actions=zeros, expert_actions=zeros,
+                      rewards=torch.zeros(7, 4), not_done=torch.ones(7, 4, dtype=torch.bool), valid=valid,
+                      infos=[{}] * 4)
+    batches = step_minibatches(rollout, 5, np.random.default_rng(0))
+    counts = torch.stack([b.valid for b in batches]).sum(0)
+    assert torch.equal(counts, valid.long()), "each valid step once, padding never"
+    assert [int(b.valid.sum()) for b in batches] == [5, 5, 5, 3]
+    assert all(int(b.valid.any(0).sum()) > 1 for b in batches[:3]), "steps of several episodes per minibatch"
+    assert all(b.obs["x"] is rollout.obs["x"] for b in batches), "no copy of the observations"
+
+
+def test_stop_weight_scales_only_the_stop_steps_of_the_imitation_loss():
+    """stop_weight is what makes a short-trained policy stop (README): it must multiply the STOP
+    steps' cross-entropy, leave move steps alone, keep the step-count normaliser and ignore padding."""
+    stop = 3
+    logits = torch.log_softmax(torch.tensor([[[2.0, 0.0, 0.0, 1.0], [0.0, 1.0, 0.0, 0.0]],
+                                             [[0.0, 0.0, 3.0, 0.0], [1.0, 1.0, 1.0, 1.0]]]), -1)
+    expert = torch.tensor([[0, stop], [stop, 1]])
+    valid = torch.tensor([[True, True], [True, False]])
+    batch = Rollout(obs={}, instructions=["a", "b"], actions=expert, expert_actions=expert,
+                    rewards=torch.zeros(2, 2), not_done=torch.tensor([[False, False], [True, True]]),
+                    valid=valid, infos=[{}, {}])
+    out = type("Out", (), {"logits": logits})()
+    ce = -logits.gather(-1, expert.unsqueeze(-1)).squeeze(-1)
+    plain = (ce[0, 0] + ce[0, 1] + ce[1, 0]) / 3
+    weighted = (ce[0, 0] + 4 * ce[0, 1] + 4 * ce[1, 0]) / 3
+    torch.testing.assert_close(imitation_loss(out, batch), plain)
+    torch.testing.assert_close(imitation_loss(out, batch, stop=stop, stop_weight=1.0), plain)
+    torch.testing.assert_close(imitation_loss(out, batch, stop=stop, stop_weight=4.0), weighted)
 
 
 def test_dqn_runs_on_q_values_and_refuses_probabilities(tmp_path):

@@ -28,7 +28,7 @@ class ImitationConfig:
 
 @dataclass
 class DaggerConfig:
-    iterations: int = 4  # aggregation rounds (VLN-CE 10)
+    iterations: int = 2  # aggregation rounds (VLN-CE 10; 2 keep `vln run` near 15 CPU minutes)
     update_size: int = 400  # episodes collected per round (VLN-CE 5000)
     p: float = 0.5  # beta = p ** iteration, the probability of executing the expert's action
     start_iteration: int = 0  # 1 when fine-tuning a teacher-forced model (VLN-CE's *_tune recipes)
@@ -62,6 +62,10 @@ class SupervisedConfig:
     batch_size: int = 32  # steps per update (whole episodes, so a few episodes per minibatch)
     collect_episodes: int = 16  # demonstrations played per round, shuffled into minibatches
     grad_clip: float = 5.0  # per gradient tensor (Misra's clip_by_norm); 0 = none
+    stop_weight: float = 1.0  # loss weight of the demonstrations' STOP steps; 1 = the paper's
+    # Markov policies: minibatches of steps mixed across the collect_episodes episodes (Misra's
+    # replay sampling) instead of whole episodes; recurrent policies and aux tasks keep episodes
+    step_minibatches: bool = True
     select_split: str = ""  # "" = the benchmark's first eval split (dev)
     select_episodes: int = 0  # episodes scored for model selection; 0 = the whole split
     num_envs: int = 1
@@ -79,6 +83,8 @@ class BanditConfig:
     init_epochs: int = 2  # supervised epochs first (0: start from the run's checkpoint=)
     init_episodes: int = 0  # episodes per supervised epoch; 0 = episodes_per_epoch
     init_lr: float = 1e-3
+    stop_weight: float = 1.0  # of the supervised start's STOP steps (supervised.imitation_loss)
+    step_minibatches: bool = True  # of the supervised start (SupervisedConfig)
     reset_direction_head: bool = True  # re-draw it after the supervised start, as the paper
     select_split: str = ""
     select_episodes: int = 0

@@ -3,8 +3,10 @@
 Every epoch plays ``episodes_per_epoch`` training episodes with the expert's actions (the
 environment's ``expert_action``, through the oracle baseline, so no forward pass of the learner is
 spent on acting), cuts them into minibatches of about ``batch_size`` steps (whole episodes, so
-recurrent VLN policies train on them too) and takes one Adam step per minibatch on the mean
-cross-entropy against the expert's action at every step (+ Σ loss_factor · aux loss). Episodes are
+recurrent VLN policies train on them too; with ``step_minibatches`` a Markov policy without aux
+tasks gets ``batch_size`` steps mixed across the ``collect_episodes`` demonstrations instead, as
+Misra's replay sampling) and takes one Adam step per minibatch on the mean cross-entropy against
+the expert's action at every step (+ Σ loss_factor · aux loss; ``stop_weight`` on STOP steps). Episodes are
 replayed rather than stored: a stack of five 120 x 120 images per step makes a stored epoch of the
 blocks corpus tens of gigabytes, and re-rendering costs far less than the CNN.
 
@@ -21,6 +23,7 @@ This file also holds what the other RL-section trainers (bandit, reinforce, dqn)
 
 from __future__ import annotations
 
+import dataclasses
 import inspect
 from collections.abc import Sequence
 from typing import Any
@@ -57,6 +60,25 @@ def grouped(episodes: Sequence[Rollout], steps: int) -> list[Rollout]:
             group, count = [], 0
     if group:
         batches.append(Rollout.cat(group))
+    return batches
+
+
+def step_minibatches(rollout: Rollout, steps: int, rng: np.random.Generator) -> list[Rollout]:
+    """The rollout's valid steps shuffled across all its episodes and cut into minibatches of
+    ``steps`` (the last may hold fewer), each step in exactly one. Each minibatch is the whole
+    rollout with ``valid`` narrowed to its steps, so a Markov policy computes just those.
+
+    Misra's agent samples its supervised minibatches of 32 frames from a replay memory of recent
+    demonstrations, i.e. from ~30 instructions at once; whole-episode minibatches (``grouped``,
+    what recurrent policies need) hold two or three, which makes the text and block gradients of
+    each update far noisier."""
+    flat = rollout.valid.reshape(-1).nonzero(as_tuple=True)[0]
+    order = flat[torch.from_numpy(rng.permutation(len(flat)))]
+    batches = []
+    for start in range(0, len(order), steps):
+        mask = torch.zeros(rollout.valid.numel(), dtype=torch.bool)
+        mask[order[start:start + steps]] = True
+        batches.append(dataclasses.replace(rollout, valid=mask.view_as(rollout.valid)))
     return batches
 
 
@@ -225,13 +247,21 @@ class Run:
             self.policy.load_state_dict(self.ctx.checkpoints.load(path)["policy"])
 
 
-def imitation_loss(out: Any, batch: Rollout) -> Tensor:
+def imitation_loss(out: Any, batch: Rollout, *, stop: int | None = None, stop_weight: float = 1.0) -> Tensor:
     """Mean cross-entropy against the expert's action over every labelled step. With Misra's heads
     -log pi(expert) = -log p_b - log p_d; on STOP only the direction head is trained, as pi(STOP)
-    does not depend on a block."""
+    does not depend on a block.
+
+    ``stop_weight`` multiplies the term of every step whose expert action is ``stop`` (the mean
+    still divides by the number of labelled steps, so move steps keep their gradient scale). A
+    demonstration has one STOP among ~14 steps; weighting it shifts the learnt STOP logit by about
+    log(stop_weight), which a short training run needs for the free-running policy to stop at all
+    (see the README's Blocks section). 1.0 is the paper's loss."""
     labelled = batch.valid & (batch.expert_actions != MISSING_EXPERT)
     ce = F.cross_entropy(out.logits.flatten(0, 1).float(), batch.expert_actions.clamp(min=0).flatten(),
                          reduction="none").view_as(labelled)
+    if stop is not None and stop_weight != 1.0:
+        ce = torch.where(batch.expert_actions == stop, ce * float(stop_weight), ce)
     return masked_mean(ce, labelled)
 
 
@@ -241,7 +271,12 @@ def supervised_epoch(run: Run, *, tag: int, episodes: int, description: str) -> 
 
     benchmark = run.ctx.benchmark
     names = list(benchmark.action_names)
-    teacher = OraclePolicy(len(names), names.index("STOP"))
+    stop = names.index("STOP")
+    teacher = OraclePolicy(len(names), stop)
+    stop_weight = float(getattr(run.cfg, "stop_weight", 1.0))  # absent: the paper loss
+    # steps of a Markov policy (no recurrent state, no aux task reading whole episodes) may be mixed
+    by_step = (bool(getattr(run.cfg, "step_minibatches", False)) and run.pass_valid
+               and bool(getattr(run.policy, "markov", False)) and not run.aux_tasks)
     envs = run.envs(tag)
     chunk = int(run.cfg.collect_episodes)
     losses: list[float] = []
@@ -251,13 +286,18 @@ def supervised_epoch(run: Run, *, tag: int, episodes: int, description: str) -> 
             while done < episodes:
                 n = min(chunk, episodes - done)
                 rollout = collect(teacher, envs, n, deterministic=True)
-                order = run.rng.permutation(n)
-                parts = rollout.split()
-                for batch in grouped([parts[i] for i in order], int(run.cfg.batch_size)):
+                if by_step:
+                    batches = step_minibatches(rollout, int(run.cfg.batch_size), run.rng)
+                else:
+                    order = run.rng.permutation(n)
+                    parts = rollout.split()
+                    batches = grouped([parts[i] for i in order], int(run.cfg.batch_size))
+                for batch in batches:
                     batch = batch.to(run.device)
                     run.policy.train()
                     out = run.forward(batch)
-                    logs = run.update(imitation_loss(out, batch), out, batch, {"train/epoch": float(tag)})
+                    loss = imitation_loss(out, batch, stop=stop, stop_weight=stop_weight)
+                    logs = run.update(loss, out, batch, {"train/epoch": float(tag)})
                     losses.append(logs["loss/task"])
                     bar.set(loss=logs["loss/task"])
                 done += n

@@ -1,8 +1,9 @@
 # @package _global_
 # Misra et al. 2017, the contextual bandit with shaped reward (F1 + F2), entropy 0.1, Adam 2.5e-4.
 # The paper starts from 2 epochs of SUPERVISED with the direction head re-drawn (init_epochs); on
-# CPU start from a SUPERVISED run instead: checkpoint=<run>/checkpoints/step_... trainer.init_epochs=0
-# (the head is still re-drawn). CPU budget: 3 epochs of 250 episodes, selection on 150 dev episodes.
+# CPU start from a SUPERVISED run instead: checkpoint=<run>/checkpoints/best trainer.init_epochs=0
+# (the head is still re-drawn). CPU budget: 4 epochs of 1,500 episodes, selection on 150 dev
+# episodes after each (and once before the first, on the re-drawn head).
 defaults:
   - override /env: blocks
   - override /encoder: null
@@ -14,8 +15,10 @@ num_threads: 1
 env:
   reward_shaping: full
 trainer:
-  epochs: 3
-  episodes_per_epoch: 250
+  epochs: 4
+  episodes_per_epoch: 1500
   init_epochs: 2
-  init_episodes: 400
+  init_episodes: 2000
+  stop_weight: 13.0
+  collect_episodes: 16
   select_episodes: 150
