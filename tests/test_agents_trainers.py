@@ -233,3 +233,24 @@ def test_batches_group_similar_lengths_and_cover_the_epoch_once():
     assert spread < 0.5 * random_spread
     again = length_buckets(np.random.default_rng(1), episodes, 4)
     assert all(np.array_equal(a, b) for a, b in zip(batches, again, strict=True))
+
+
+@pytest.mark.parametrize("ablate", [False, True])
+def test_the_language_probe_sees_when_the_policy_starts_to_read(tmp_path, ablate):
+    """TinyNav's goal is named only by the instruction. A policy first imitates what vision alone
+    predicts (gain ~0), then reads (the loss with swapped instructions rises above its own); a
+    policy whose instruction is blanked loses exactly the same with any instruction."""
+    epochs = 3 if ablate else 30
+    benchmark = TinyNav(train=64, val=8)
+    policy = build_policy("cma", ablate_instruction=ablate)
+    logger = ListLogger()
+    trainer = ImitationTrainer(OmegaConf.structured(ImitationConfig(epochs=epochs, batch_size=4, lr=3e-3)))
+    trainer.fit(make_ctx(tmp_path, policy, benchmark, logger=logger))
+    gains = logger.series("language/gain")
+    assert len(gains) == epochs and all(math.isfinite(g) for g in gains)
+    own, swapped = logger.series("language/loss_own")[-1], logger.series("language/loss_swapped")[-1]
+    assert gains[-1] == pytest.approx(swapped - own)
+    if ablate:
+        assert gains == [0.0] * epochs
+    else:
+        assert abs(gains[0]) < 0.02 and gains[-1] > 0.1

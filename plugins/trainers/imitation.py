@@ -83,6 +83,37 @@ def imitation_loss(logits: torch.Tensor, expert_actions: torch.Tensor, weights: 
 
 
 PART_SIZE = 100  # episodes per file while collecting: memory holds one part's images, not a round's
+PROBE_EPISODES = 8  # training episodes the language probe scores after every epoch
+
+
+def language_probe(policy: Any, episodes: Sequence[Rollout], inflection_weight: float,
+                   device: torch.device) -> dict[str, float]:
+    """Teacher-forced loss on the first training episodes with their own instructions and with each
+    one's instruction swapped for the next episode's; the gap is how much the policy reads.
+
+    Most expert steps can be imitated from vision and the previous action alone, so a policy can
+    train well and evaluate fair while ignoring the instruction (the default run does: README,
+    "The default run on this machine"). A gain near 0 says so after every epoch, long before an
+    evaluation with ``policy.ablate_instruction=true`` would.
+    """
+    n = min(PROBE_EPISODES, len(episodes))
+    if n < 2:
+        return {}
+    batch = Rollout.cat([episodes[i] for i in range(n)]).to(device)
+    weights = inflection_weights(batch.expert_actions, batch.valid, inflection_weight)
+    kwargs = {"valid": batch.valid} if "valid" in inspect.signature(policy.sequence).parameters else {}
+    swapped = batch.instructions[1:] + batch.instructions[:1]
+    was_training = policy.training
+    policy.eval()
+    try:
+        with torch.no_grad():
+            own, other = (float(imitation_loss(
+                policy.sequence(batch.obs, policy.encode_instruction(texts), batch.prev_actions(),
+                                batch.not_done, **kwargs).logits, batch.expert_actions, weights))
+                for texts in (batch.instructions, swapped))
+    finally:
+        policy.train(was_training)
+    return {"language/loss_own": own, "language/loss_swapped": other, "language/gain": other - own}
 
 
 def own_rounds(run_dir: str | Path) -> list[Path]:
@@ -354,6 +385,9 @@ class Learner:
                     bar.advance()
                     bar.set(loss=logs["loss/total"])
                     preemption.check(self.save)
+            probe = language_probe(self.policy, episodes, float(self.cfg.inflection_weight), self.device)
+            if probe:
+                self.ctx.logger.log_metrics(self.step, probe)
             self.position = {"iteration": iteration, "epoch": epoch + 1, "batch": 0}
             self.save()
 
