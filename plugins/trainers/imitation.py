@@ -87,7 +87,7 @@ PROBE_EPISODES = 8  # training episodes the language probe scores after every ep
 
 
 def language_probe(policy: Any, episodes: Sequence[Rollout], inflection_weight: float,
-                   device: torch.device) -> dict[str, float]:
+                   device: torch.device, pass_valid: bool) -> dict[str, float]:
     """Teacher-forced loss on the first training episodes with their own instructions and with each
     one's instruction swapped for the next episode's; the gap is how much the policy reads.
 
@@ -101,7 +101,7 @@ def language_probe(policy: Any, episodes: Sequence[Rollout], inflection_weight: 
         return {}
     batch = Rollout.cat([episodes[i] for i in range(n)]).to(device)
     weights = inflection_weights(batch.expert_actions, batch.valid, inflection_weight)
-    kwargs = {"valid": batch.valid} if "valid" in inspect.signature(policy.sequence).parameters else {}
+    kwargs = {"valid": batch.valid} if pass_valid else {}
     swapped = batch.instructions[1:] + batch.instructions[:1]
     was_training = policy.training
     policy.eval()
@@ -385,7 +385,8 @@ class Learner:
                     bar.advance()
                     bar.set(loss=logs["loss/total"])
                     preemption.check(self.save)
-            probe = language_probe(self.policy, episodes, float(self.cfg.inflection_weight), self.device)
+            probe = language_probe(self.policy, episodes, float(self.cfg.inflection_weight), self.device,
+                                   self._pass_valid)
             if probe:
                 self.ctx.logger.log_metrics(self.step, probe)
             self.position = {"iteration": iteration, "epoch": epoch + 1, "batch": 0}
