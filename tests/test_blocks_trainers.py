@@ -3,6 +3,8 @@ losses stay finite, they resume exactly, select on dev, and run on a VLN-style e
 
 from __future__ import annotations
 
+import dataclasses
+
 import numpy as np
 import pytest
 import torch
@@ -28,6 +30,7 @@ from vln.plugins.trainers.oracle_planner import OraclePlannerTrainer
 from vln.plugins.trainers.reinforce import ReinforceTrainer, returns_to_go
 from vln.plugins.trainers.supervised import (
     BEST,
+    StepBatch,
     SupervisedTrainer,
     grouped,
     imitation_loss,
@@ -91,11 +94,20 @@ def test_supervised_resumes_to_the_same_weights(tmp_path):
     straight, bench = _blocks()
     _fit(SupervisedTrainer(OmegaConf.structured(SupervisedConfig(**cfg))), straight, bench, tmp_path / "a")
     resumed, bench = _blocks()
-    _fit(SupervisedTrainer(OmegaConf.structured(SupervisedConfig(**dict(cfg, epochs=1)))), resumed, bench,
-         tmp_path / "b")
+    _fit(
+        SupervisedTrainer(OmegaConf.structured(SupervisedConfig(**dict(cfg, epochs=1)))),
+        resumed,
+        bench,
+        tmp_path / "b",
+    )
     again, bench = _blocks()
-    logger, _ = _fit(SupervisedTrainer(OmegaConf.structured(SupervisedConfig(**cfg))), again, bench,
-                     tmp_path / "b", resume=True)
+    logger, _ = _fit(
+        SupervisedTrainer(OmegaConf.structured(SupervisedConfig(**cfg))),
+        again,
+        bench,
+        tmp_path / "b",
+        resume=True,
+    )
     assert len(logger.series("train/loss")) == 1  # only the second epoch ran
     assert set(logger.series("train/epoch")) == {1.0}
     for (k, v), w in zip(straight.state_dict().items(), again.state_dict().values(), strict=True):
@@ -103,8 +115,9 @@ def test_supervised_resumes_to_the_same_weights(tmp_path):
             torch.testing.assert_close(v, w, msg=k)
 
 
-@pytest.mark.parametrize("trainer_cls, config",
-                         [(BanditTrainer, BanditConfig), (ReinforceTrainer, ReinforceConfig)])
+@pytest.mark.parametrize(
+    "trainer_cls, config", [(BanditTrainer, BanditConfig), (ReinforceTrainer, ReinforceConfig)]
+)
 def test_policy_gradient_trainers_start_supervised_then_act(tmp_path, trainer_cls, config):
     policy, bench = _blocks()
     cfg = OmegaConf.structured(config(epochs=1, init_epochs=1, init_episodes=4, collect_episodes=3, **SMALL))
@@ -121,10 +134,16 @@ def test_policy_gradient_trainers_start_supervised_then_act(tmp_path, trainer_cl
 def test_bandit_uses_the_immediate_reward_and_reinforce_the_return():
     rewards = torch.tensor([[1.0, -1.0], [2.0, 0.5], [3.0, 0.0]])
     valid = torch.tensor([[True, True], [True, True], [True, False]])
-    batch = Rollout(obs={}, instructions=["a", "b"], actions=torch.zeros(3, 2, dtype=torch.long),
-                    expert_actions=torch.zeros(3, 2, dtype=torch.long), rewards=rewards,
-                    not_done=torch.tensor([[False, False], [True, True], [True, True]]), valid=valid,
-                    infos=[{}, {}])
+    batch = Rollout(
+        obs={},
+        instructions=["a", "b"],
+        actions=torch.zeros(3, 2, dtype=torch.long),
+        expert_actions=torch.zeros(3, 2, dtype=torch.long),
+        rewards=rewards,
+        not_done=torch.tensor([[False, False], [True, True], [True, True]]),
+        valid=valid,
+        infos=[{}, {}],
+    )
     torch.testing.assert_close(immediate_reward(batch), torch.tensor([[1.0, -1.0], [2.0, 0.5], [3.0, 0.0]]))
     torch.testing.assert_close(returns_to_go(batch), torch.tensor([[6.0, -0.5], [5.0, 0.5], [3.0, 0.0]]))
 
@@ -136,30 +155,114 @@ def test_step_minibatches_mix_episodes_and_use_every_step_once():
     valid = torch.zeros(7, 4, dtype=torch.bool)
     for b, n in enumerate(lengths):
         valid[:n, b] = True
-    zeros = torch.zeros(7, 4, dtype=torch.long)
-    rollout = Rollout(obs={"x": torch.arange(28).view(7, 4)}, instructions=list("abcd"),
-                      actions=zeros, expert_actions=zeros,
-                      rewards=torch.zeros(7, 4), not_done=torch.ones(7, 4, dtype=torch.bool), valid=valid,
-                      infos=[{}] * 4)
-    batches = step_minibatches(rollout, 5, np.random.default_rng(0))
-    counts = torch.stack([b.valid for b in batches]).sum(0)
-    assert torch.equal(counts, valid.long()), "each valid step once, padding never"
-    assert [int(b.valid.sum()) for b in batches] == [5, 5, 5, 3]
-    assert all(int(b.valid.any(0).sum()) > 1 for b in batches[:3]), "steps of several episodes per minibatch"
-    assert all(b.obs["x"] is rollout.obs["x"] for b in batches), "no copy of the observations"
+    batches = step_minibatches(_rollout_of(valid), 5, np.random.default_rng(0))
+    counts = torch.zeros(valid.numel(), dtype=torch.long)
+    for index in batches:
+        counts.index_add_(0, index, torch.ones_like(index))
+    assert torch.equal(counts.view_as(valid), valid.long()), "each valid step once, padding never"
+    assert [len(index) for index in batches] == [5, 5, 5, 3]
+    assert all(len(set((index % 4).tolist())) > 1 for index in batches[:3]), "several episodes per minibatch"
+
+
+def _rollout_of(valid: torch.Tensor) -> Rollout:
+    steps, episodes = valid.shape
+    zeros = torch.zeros(steps, episodes, dtype=torch.long)
+    return Rollout(
+        obs={"x": torch.arange(steps * episodes).view(steps, episodes)},
+        instructions=[f"i{b}" for b in range(episodes)],
+        actions=zeros,
+        expert_actions=zeros,
+        rewards=torch.zeros(steps, episodes),
+        not_done=torch.ones(steps, episodes, dtype=torch.bool),
+        valid=valid,
+        infos=[{}] * episodes,
+    )
+
+
+def test_step_batch_gathers_each_step_with_its_own_episode():
+    """A gathered step keeps its observation, previous action, not_done, expert label and its own
+    episode's instruction (each distinct instruction listed once)."""
+    valid = torch.ones(3, 4, dtype=torch.bool)
+    rollout = _rollout_of(valid)
+    rollout.actions = torch.arange(12).view(3, 4) + 100
+    rollout.expert_actions = torch.arange(12).view(3, 4) + 200
+    rollout.not_done[0] = False
+    index = torch.tensor([9, 1, 5, 10])  # (t, b) = (2, 1), (0, 1), (1, 1), (2, 2)
+    batch = StepBatch.gather(rollout, index, rollout.prev_actions())
+    assert batch.obs["x"].tolist() == [9, 1, 5, 10]
+    assert [batch.texts[i] for i in batch.text_index.tolist()] == ["i1", "i1", "i1", "i2"]
+    assert sorted(batch.texts) == ["i1", "i2"]
+    assert batch.prev_actions.tolist() == [105, 0, 101, 106]
+    assert batch.not_done.tolist() == [True, False, True, True]
+    assert batch.expert_actions.tolist() == [209, 201, 205, 210]
+
+
+def test_mixed_step_update_equals_the_sequence_pass_over_the_same_steps():
+    """The fast path (``StepBatch``: one encoding per instruction, gathered images, ``policy.step``)
+    must give the loss and gradients of ``policy.sequence`` over the whole rollout with ``valid``
+    narrowed to the same steps, which encodes every episode's instruction."""
+    from vln.plugins.policies.baselines import OraclePolicy
+    from vln.rollout import collect, make_vector_env
+
+    policy, bench = _blocks()
+    stop = len(bench.action_names) - 1
+    envs = make_vector_env(bench, bench.train_split, 1, seed=3, shuffle=True)
+    rollout = collect(OraclePolicy(len(bench.action_names), stop), envs, 5, deterministic=True)
+    envs.close()
+    index = step_minibatches(rollout, 7, np.random.default_rng(1))[0]
+    mask = torch.zeros(rollout.valid.numel(), dtype=torch.bool)
+    mask[index] = True
+    narrowed = dataclasses.replace(rollout, valid=mask.view_as(rollout.valid))
+
+    def loss_and_grads(fn):
+        policy.zero_grad()
+        loss = fn()
+        loss.backward()
+        return loss.detach(), [p.grad.clone() for p in policy.parameters() if p.grad is not None]
+
+    def slow():
+        out = policy.sequence(
+            narrowed.obs,
+            policy.encode_instruction(narrowed.instructions),
+            narrowed.prev_actions(),
+            narrowed.not_done,
+            valid=narrowed.valid,
+        )
+        return imitation_loss(out, narrowed, stop=stop, stop_weight=13.0)
+
+    def fast():
+        batch = StepBatch.gather(rollout, index, rollout.prev_actions())
+        return imitation_loss(batch.forward(policy), batch, stop=stop, stop_weight=13.0)
+
+    (slow_loss, slow_grads), (fast_loss, fast_grads) = loss_and_grads(slow), loss_and_grads(fast)
+    torch.testing.assert_close(fast_loss, slow_loss)
+    assert len(fast_grads) == len(slow_grads)
+    for f, s in zip(fast_grads, slow_grads, strict=True):
+        torch.testing.assert_close(f, s, rtol=1e-4, atol=1e-6)
 
 
 def test_stop_weight_scales_only_the_stop_steps_of_the_imitation_loss():
     """stop_weight is what makes a short-trained policy stop (README): it must multiply the STOP
     steps' cross-entropy, leave move steps alone, keep the step-count normaliser and ignore padding."""
     stop = 3
-    logits = torch.log_softmax(torch.tensor([[[2.0, 0.0, 0.0, 1.0], [0.0, 1.0, 0.0, 0.0]],
-                                             [[0.0, 0.0, 3.0, 0.0], [1.0, 1.0, 1.0, 1.0]]]), -1)
+    logits = torch.log_softmax(
+        torch.tensor(
+            [[[2.0, 0.0, 0.0, 1.0], [0.0, 1.0, 0.0, 0.0]], [[0.0, 0.0, 3.0, 0.0], [1.0, 1.0, 1.0, 1.0]]]
+        ),
+        -1,
+    )
     expert = torch.tensor([[0, stop], [stop, 1]])
     valid = torch.tensor([[True, True], [True, False]])
-    batch = Rollout(obs={}, instructions=["a", "b"], actions=expert, expert_actions=expert,
-                    rewards=torch.zeros(2, 2), not_done=torch.tensor([[False, False], [True, True]]),
-                    valid=valid, infos=[{}, {}])
+    batch = Rollout(
+        obs={},
+        instructions=["a", "b"],
+        actions=expert,
+        expert_actions=expert,
+        rewards=torch.zeros(2, 2),
+        not_done=torch.tensor([[False, False], [True, True]]),
+        valid=valid,
+        infos=[{}, {}],
+    )
     out = type("Out", (), {"logits": logits})()
     ce = -logits.gather(-1, expert.unsqueeze(-1)).squeeze(-1)
     plain = (ce[0, 0] + ce[0, 1] + ce[1, 0]) / 3
@@ -187,6 +290,7 @@ def test_epsilon_greedy_replay_and_prioritised_sweeping():
     class Constant(nn.Module):
         def step(self, obs, instruction, state, prev_action, not_done):
             from vln.interfaces import PolicyOutput
+
             return PolicyOutput(torch.tensor([[0.0, 3.0, 1.0, 2.0]]), state, None, None, {})
 
     out = EpsilonGreedy(Constant(), 0.2).step({}, None, None, None, None)
@@ -194,11 +298,16 @@ def test_epsilon_greedy_replay_and_prioritised_sweeping():
 
     def ep(rewards):
         n = len(rewards)
-        return Rollout(obs={}, instructions=["x"], actions=torch.zeros(n, 1, dtype=torch.long),
-                       expert_actions=torch.zeros(n, 1, dtype=torch.long),
-                       rewards=torch.tensor(rewards, dtype=torch.float32)[:, None],
-                       not_done=torch.tensor([False] + [True] * (n - 1))[:, None],
-                       valid=torch.ones(n, 1, dtype=torch.bool), infos=[{}])
+        return Rollout(
+            obs={},
+            instructions=["x"],
+            actions=torch.zeros(n, 1, dtype=torch.long),
+            expert_actions=torch.zeros(n, 1, dtype=torch.long),
+            rewards=torch.tensor(rewards, dtype=torch.float32)[:, None],
+            not_done=torch.tensor([False] + [True] * (n - 1))[:, None],
+            valid=torch.ones(n, 1, dtype=torch.bool),
+            infos=[{}],
+        )
 
     replay = Replay(12)
     for _ in range(4):
@@ -213,8 +322,9 @@ def test_oracle_planner_trainer_fits_both_heads(tmp_path):
     bench = hand_benchmark(hand_episodes(), image_size=64)
     torch.manual_seed(0)
     policy = oracle_planner_factory(OmegaConf.structured(OraclePlannerConfig()), benchmark=bench)
-    cfg = OmegaConf.structured(OraclePlannerTrainerConfig(epochs=4, episodes_per_epoch=6, batch_size=6,
-                                                          select_episodes=2, lr=3e-3))
+    cfg = OmegaConf.structured(
+        OraclePlannerTrainerConfig(epochs=4, episodes_per_epoch=6, batch_size=6, select_episodes=2, lr=3e-3)
+    )
     logger, _ = _fit(OraclePlannerTrainer(cfg), policy, bench, tmp_path)
     block, target = logger.series("loss/block"), logger.series("loss/target")
     assert block[-1] < block[0] and target[-1] < target[0]
@@ -226,10 +336,13 @@ def test_trainers_run_on_a_vln_env_with_a_recurrent_policy(tmp_path, trainer):
     bench = TinyNav(train=12, val=3, max_steps=8)
     policy = build_policy("seq2seq")
     common = {"epochs": 1, "episodes_per_epoch": 6, "select_episodes": 2, "batch_size": 8}
-    cfg = {"supervised": lambda: SupervisedTrainer(OmegaConf.structured(SupervisedConfig(**common))),
-           "bandit": lambda: BanditTrainer(OmegaConf.structured(BanditConfig(init_epochs=1, init_episodes=3,
-                                                                             **common))),
-           "dqn": lambda: DQNTrainer(OmegaConf.structured(DQNConfig(replay_size=20, **common)))}[trainer]
+    cfg = {
+        "supervised": lambda: SupervisedTrainer(OmegaConf.structured(SupervisedConfig(**common))),
+        "bandit": lambda: BanditTrainer(
+            OmegaConf.structured(BanditConfig(init_epochs=1, init_episodes=3, **common))
+        ),
+        "dqn": lambda: DQNTrainer(OmegaConf.structured(DQNConfig(replay_size=20, **common))),
+    }[trainer]
     logger, _ = _fit(cfg(), policy, bench, tmp_path)
     _finite_losses(logger)
     assert logger.series("select/val/sr"), "selection on the VLN benchmark's first eval split by its metric"
@@ -237,10 +350,16 @@ def test_trainers_run_on_a_vln_env_with_a_recurrent_policy(tmp_path, trainer):
 
 def test_grouped_makes_minibatches_of_whole_episodes():
     def ep(n):
-        return Rollout(obs={}, instructions=["x"], actions=torch.zeros(n, 1, dtype=torch.long),
-                       expert_actions=torch.zeros(n, 1, dtype=torch.long), rewards=torch.zeros(n, 1),
-                       not_done=torch.tensor([False] + [True] * (n - 1))[:, None],
-                       valid=torch.ones(n, 1, dtype=torch.bool), infos=[{}])
+        return Rollout(
+            obs={},
+            instructions=["x"],
+            actions=torch.zeros(n, 1, dtype=torch.long),
+            expert_actions=torch.zeros(n, 1, dtype=torch.long),
+            rewards=torch.zeros(n, 1),
+            not_done=torch.tensor([False] + [True] * (n - 1))[:, None],
+            valid=torch.ones(n, 1, dtype=torch.bool),
+            infos=[{}],
+        )
 
     batches = grouped([ep(5), ep(4), ep(9), ep(2)], 8)
     assert [b.num_episodes for b in batches] == [2, 1, 1]

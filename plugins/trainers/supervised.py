@@ -63,10 +63,10 @@ def grouped(episodes: Sequence[Rollout], steps: int) -> list[Rollout]:
     return batches
 
 
-def step_minibatches(rollout: Rollout, steps: int, rng: np.random.Generator) -> list[Rollout]:
+def step_minibatches(rollout: Rollout, steps: int, rng: np.random.Generator) -> list[Tensor]:
     """The rollout's valid steps shuffled across all its episodes and cut into minibatches of
-    ``steps`` (the last may hold fewer), each step in exactly one. Each minibatch is the whole
-    rollout with ``valid`` narrowed to its steps, so a Markov policy computes just those.
+    ``steps`` (the last may hold fewer), each step in exactly one; a minibatch is a 1-d tensor of
+    flat indices into the rollout's (T, B) steps, which ``StepBatch.gather`` turns into inputs.
 
     Misra's agent samples its supervised minibatches of 32 frames from a replay memory of recent
     demonstrations, i.e. from ~30 instructions at once; whole-episode minibatches (``grouped``,
@@ -74,12 +74,63 @@ def step_minibatches(rollout: Rollout, steps: int, rng: np.random.Generator) -> 
     each update far noisier."""
     flat = rollout.valid.reshape(-1).nonzero(as_tuple=True)[0]
     order = flat[torch.from_numpy(rng.permutation(len(flat)))]
-    batches = []
-    for start in range(0, len(order), steps):
-        mask = torch.zeros(rollout.valid.numel(), dtype=torch.bool)
-        mask[order[start:start + steps]] = True
-        batches.append(dataclasses.replace(rollout, valid=mask.view_as(rollout.valid)))
-    return batches
+    return [order[start : start + steps] for start in range(0, len(order), steps)]
+
+
+@dataclasses.dataclass
+class StepBatch:
+    """Single steps of a Markov policy gathered from a rollout: what one mixed-step update reads.
+
+    Gathering the steps (rather than running ``policy.sequence`` over the whole rollout with
+    ``valid`` narrowed) lets the LSTM encode each instruction of the minibatch once, only the
+    ~20 episodes its 32 steps come from instead of all ``collect_episodes``, and copies the images
+    with ``index_select`` (for uint8 stacks ~15x faster than advanced indexing): the update is
+    the same function of the same steps (benchmarks/README.md, Blocks world)."""
+
+    obs: dict[str, Tensor]
+    texts: list[str]  # the distinct instructions of the steps' episodes
+    text_index: Tensor  # (N,) step -> its instruction in ``texts``
+    prev_actions: Tensor
+    not_done: Tensor
+    expert_actions: Tensor
+
+    @classmethod
+    def gather(cls, rollout: Rollout, index: Tensor, prev_actions: Tensor) -> StepBatch:
+        """Steps ``index`` (flat into (T, B)); ``prev_actions`` is ``rollout.prev_actions()``,
+        computed once per rollout by the caller."""
+        episodes = rollout.num_episodes
+        columns, text_index = torch.unique(index % episodes, return_inverse=True)
+        obs = {k: v.flatten(0, 1).index_select(0, index) for k, v in rollout.obs.items()}
+        return cls(
+            obs=obs,
+            texts=[rollout.instructions[c] for c in columns.tolist()],
+            text_index=text_index,
+            prev_actions=prev_actions.reshape(-1)[index],
+            not_done=rollout.not_done.reshape(-1)[index],
+            expert_actions=rollout.expert_actions.reshape(-1)[index],
+        )
+
+    def to(self, device: torch.device) -> StepBatch:
+        return dataclasses.replace(
+            self,
+            obs={k: v.to(device) for k, v in self.obs.items()},
+            text_index=self.text_index.to(device),
+            prev_actions=self.prev_actions.to(device),
+            not_done=self.not_done.to(device),
+            expert_actions=self.expert_actions.to(device),
+        )
+
+    def forward(self, policy: Any) -> Any:
+        """``policy.step`` on the steps, each with its episode's instruction encoding."""
+        features, mask = policy.encode_instruction(self.texts)
+        state = policy.initial_state(len(self.text_index))
+        return policy.step(
+            self.obs,
+            (features[self.text_index], mask[self.text_index]),
+            state,
+            self.prev_actions,
+            self.not_done,
+        )
 
 
 def clip_per_tensor(params: Sequence[Tensor], max_norm: float) -> float:
@@ -122,8 +173,10 @@ class Run:
         self.params = [p for p in self.policy.parameters() if p.requires_grad]
         self.params += [p for t in self.aux_tasks.values() for p in t.parameters() if p.requires_grad]
         if not self.params:
-            raise UserError(f"trainer={name}: the policy has no trainable parameters "
-                            "(stop/random/oracle are evaluated, not trained: set train=false)")
+            raise UserError(
+                f"trainer={name}: the policy has no trainable parameters "
+                "(stop/random/oracle are evaluated, not trained: set train=false)"
+            )
         self.optimizer = torch.optim.Adam(self.params, lr=lr)
         self.rng = np.random.default_rng(int(ctx.seed))  # minibatch order; checkpointed
         self.step = 0
@@ -149,8 +202,9 @@ class Run:
         state = self.ctx.checkpoints.load(latest)
         trainer = state["trainer"]
         if trainer.get("name") != self.name:
-            raise UserError(f"resume: checkpoint {latest} was written by trainer {trainer.get('name')}, "
-                            f"not {self.name}")
+            raise UserError(
+                f"resume: checkpoint {latest} was written by trainer {trainer.get('name')}, not {self.name}"
+            )
         self.policy.load_state_dict(state["policy"])
         for n, task in self.aux_tasks.items():
             task.load_state_dict(state["aux"][n])
@@ -168,8 +222,13 @@ class Run:
             "policy": self.policy.state_dict(),
             "aux": {n: t.state_dict() for n, t in self.aux_tasks.items()},
             "optimizer": self.optimizer.state_dict(),
-            "trainer": {"name": self.name, "step": self.step, "position": dict(self.position),
-                        "best": self.best, "lr": float(self.optimizer.param_groups[0]["lr"])},
+            "trainer": {
+                "name": self.name,
+                "step": self.step,
+                "position": dict(self.position),
+                "best": self.best,
+                "lr": float(self.optimizer.param_groups[0]["lr"]),
+            },
             "rng": {"torch": torch.get_rng_state(), "numpy": self.rng.bit_generator.state},
         }
 
@@ -191,16 +250,31 @@ class Run:
         extras: dict[str, Any] = {}
         if "geodesic_distance" in batch.extras:
             extras["progress_target"] = progress_target(batch.extras["geodesic_distance"], batch.not_done)
-        return aux_objective(self.aux_tasks, out, actions=batch.actions, not_done=batch.not_done,
-                             valid=batch.valid, extras=extras, fusion_entropy_coef=self.entropy_coef)
+        return aux_objective(
+            self.aux_tasks,
+            out,
+            actions=batch.actions,
+            not_done=batch.not_done,
+            valid=batch.valid,
+            extras=extras,
+            fusion_entropy_coef=self.entropy_coef,
+        )
 
-    def update(self, task_loss: Tensor, out: Any, batch: Rollout, logs: dict[str, float]) -> dict[str, float]:
-        aux_total, aux_logs = self.aux(out, batch)
+    def update(
+        self, task_loss: Tensor, out: Any, batch: Rollout | None, logs: dict[str, float]
+    ) -> dict[str, float]:
+        """One Adam step on ``task_loss`` + the aux losses on ``batch`` (None: flat steps of a run
+        without aux tasks, which have nothing to add)."""
+        if batch is None and self.aux_tasks:
+            raise UserError(f"trainer={self.name}: aux tasks need whole episodes, not mixed steps")
+        aux_total, aux_logs = self.aux(out, batch) if batch is not None else (task_loss.new_zeros(()), {})
         total = task_loss + aux_total
         if not bool(torch.isfinite(total)):
-            raise UserError(f"trainer={self.name}: non-finite loss ({float(total)}) at update "
-                            f"{self.step + 1} (epoch {self.position['epoch']}); last checkpoint: "
-                            f"{self.ctx.checkpoints.latest()}")
+            raise UserError(
+                f"trainer={self.name}: non-finite loss ({float(total)}) at update "
+                f"{self.step + 1} (epoch {self.position['epoch']}); last checkpoint: "
+                f"{self.ctx.checkpoints.latest()}"
+            )
         self.optimizer.zero_grad(set_to_none=True)
         total.backward()
         if float(self.cfg.grad_clip) > 0:
@@ -217,8 +291,13 @@ class Run:
 
     def envs(self, tag: int) -> Any:
         """Fresh training envs whose shuffled order depends only on the seed and ``tag``."""
-        return make_vector_env(self.ctx.benchmark, self.ctx.benchmark.train_split, int(self.cfg.num_envs),
-                               seed=int(self.ctx.seed) * 100_003 + tag, shuffle=True)
+        return make_vector_env(
+            self.ctx.benchmark,
+            self.ctx.benchmark.train_split,
+            int(self.cfg.num_envs),
+            seed=int(self.ctx.seed) * 100_003 + tag,
+            shuffle=True,
+        )
 
     def episodes_per_epoch(self) -> int:
         count = int(self.cfg.episodes_per_epoch)
@@ -229,8 +308,15 @@ class Run:
     def select(self) -> float:
         """Score the policy on the selection split; keep its weights as ``best`` when it improves."""
         limit = int(self.cfg.select_episodes) or None
-        aggregate, _ = evaluate(self.policy, self.ctx.benchmark, self.select_split, num_envs=1,
-                                deterministic=True, max_episodes=limit, seed=int(self.ctx.seed))
+        aggregate, _ = evaluate(
+            self.policy,
+            self.ctx.benchmark,
+            self.select_split,
+            num_envs=1,
+            deterministic=True,
+            max_episodes=limit,
+            seed=int(self.ctx.seed),
+        )
         score = float(aggregate[self.metric])
         better = self.best is None or (score < self.best if self.lower_is_better else score > self.best)
         if better:
@@ -247,21 +333,26 @@ class Run:
             self.policy.load_state_dict(self.ctx.checkpoints.load(path)["policy"])
 
 
-def imitation_loss(out: Any, batch: Rollout, *, stop: int | None = None, stop_weight: float = 1.0) -> Tensor:
-    """Mean cross-entropy against the expert's action over every labelled step. With Misra's heads
-    -log pi(expert) = -log p_b - log p_d; on STOP only the direction head is trained, as pi(STOP)
-    does not depend on a block.
+def imitation_loss(
+    out: Any, batch: Rollout | StepBatch, *, stop: int | None = None, stop_weight: float = 1.0
+) -> Tensor:
+    """Mean cross-entropy against the expert's action over every labelled step (of a rollout, or
+    of a ``StepBatch``'s flat steps). With Misra's heads -log pi(expert) = -log p_b - log p_d; on
+    STOP only the direction head is trained, as pi(STOP) does not depend on a block.
 
     ``stop_weight`` multiplies the term of every step whose expert action is ``stop`` (the mean
     still divides by the number of labelled steps, so move steps keep their gradient scale). A
     demonstration has one STOP among ~14 steps; weighting it shifts the learnt STOP logit by about
     log(stop_weight), which a short training run needs for the free-running policy to stop at all
     (see the README's Blocks section). 1.0 is the paper's loss."""
-    labelled = batch.valid & (batch.expert_actions != MISSING_EXPERT)
-    ce = F.cross_entropy(out.logits.flatten(0, 1).float(), batch.expert_actions.clamp(min=0).flatten(),
-                         reduction="none").view_as(labelled)
+    expert = batch.expert_actions
+    labelled = expert != MISSING_EXPERT
+    if isinstance(batch, Rollout):
+        labelled = labelled & batch.valid
+    logits = out.logits.reshape(-1, out.logits.shape[-1]).float()
+    ce = F.cross_entropy(logits, expert.clamp(min=0).reshape(-1), reduction="none").view_as(labelled)
     if stop is not None and stop_weight != 1.0:
-        ce = torch.where(batch.expert_actions == stop, ce * float(stop_weight), ce)
+        ce = torch.where(expert == stop, ce * float(stop_weight), ce)
     return masked_mean(ce, labelled)
 
 
@@ -275,8 +366,12 @@ def supervised_epoch(run: Run, *, tag: int, episodes: int, description: str) -> 
     teacher = OraclePolicy(len(names), stop)
     stop_weight = float(getattr(run.cfg, "stop_weight", 1.0))  # absent: the paper loss
     # steps of a Markov policy (no recurrent state, no aux task reading whole episodes) may be mixed
-    by_step = (bool(getattr(run.cfg, "step_minibatches", False)) and run.pass_valid
-               and bool(getattr(run.policy, "markov", False)) and not run.aux_tasks)
+    by_step = (
+        bool(getattr(run.cfg, "step_minibatches", False))
+        and run.pass_valid
+        and bool(getattr(run.policy, "markov", False))
+        and not run.aux_tasks
+    )
     envs = run.envs(tag)
     chunk = int(run.cfg.collect_episodes)
     losses: list[float] = []
@@ -286,8 +381,13 @@ def supervised_epoch(run: Run, *, tag: int, episodes: int, description: str) -> 
             while done < episodes:
                 n = min(chunk, episodes - done)
                 rollout = collect(teacher, envs, n, deterministic=True)
+                batches: list[Rollout | StepBatch]
                 if by_step:
-                    batches = step_minibatches(rollout, int(run.cfg.batch_size), run.rng)
+                    prev = rollout.prev_actions()
+                    batches = [
+                        StepBatch.gather(rollout, index, prev)
+                        for index in step_minibatches(rollout, int(run.cfg.batch_size), run.rng)
+                    ]
                 else:
                     order = run.rng.permutation(n)
                     parts = rollout.split()
@@ -295,9 +395,12 @@ def supervised_epoch(run: Run, *, tag: int, episodes: int, description: str) -> 
                 for batch in batches:
                     batch = batch.to(run.device)
                     run.policy.train()
-                    out = run.forward(batch)
+                    if isinstance(batch, StepBatch):
+                        out, seen = batch.forward(run.policy), None
+                    else:
+                        out, seen = run.forward(batch), batch
                     loss = imitation_loss(out, batch, stop=stop, stop_weight=stop_weight)
-                    logs = run.update(loss, out, batch, {"train/epoch": float(tag)})
+                    logs = run.update(loss, out, seen, {"train/epoch": float(tag)})
                     losses.append(logs["loss/task"])
                     bar.set(loss=logs["loss/task"])
                 done += n
@@ -317,8 +420,12 @@ class SupervisedTrainer:
         run = Run(ctx, self.cfg, "supervised", float(self.cfg.lr))
         run.resume()
         for epoch in range(int(run.position["epoch"]), int(self.cfg.epochs)):
-            logs = supervised_epoch(run, tag=epoch, episodes=run.episodes_per_epoch(),
-                                    description=f"supervised epoch {epoch + 1}/{self.cfg.epochs}")
+            logs = supervised_epoch(
+                run,
+                tag=epoch,
+                episodes=run.episodes_per_epoch(),
+                description=f"supervised epoch {epoch + 1}/{self.cfg.epochs}",
+            )
             run.select()
             ctx.logger.log_metrics(run.step, logs | {"train/epoch": float(epoch)})
             run.position = {"epoch": epoch + 1}
