@@ -23,6 +23,7 @@ from vln.plugins.encoders import (
 from vln.plugins.encoders import mlm as mlm_module
 from vln.plugins.encoders.features import build_features
 from vln.plugins.encoders.transformer import build_transformer
+from vln.plugins.encoders.untrained import UntrainedSpec, untrained_roberta
 
 TRAIN = [
     "walk past the table and stop at the door",
@@ -86,48 +87,8 @@ def tiny_bert(tmp_path_factory: pytest.TempPathFactory) -> Path:
 
 @pytest.fixture(scope="module")
 def tiny_roberta(tmp_path_factory: pytest.TempPathFactory) -> Path:
-    from tokenizers import Tokenizer, decoders, models, pre_tokenizers, processors, trainers
-    from transformers import RobertaConfig, RobertaForMaskedLM, RobertaTokenizerFast
-
-    out = tmp_path_factory.mktemp("tiny-roberta")
-    bpe = Tokenizer(models.BPE())
-    bpe.pre_tokenizer = pre_tokenizers.ByteLevel(add_prefix_space=False)
-    bpe.decoder = decoders.ByteLevel()
-    bpe.train_from_iterator(
-        TRAIN * 5,
-        trainers.BpeTrainer(
-            vocab_size=300,
-            special_tokens=["<s>", "<pad>", "</s>", "<unk>", "<mask>"],
-            initial_alphabet=pre_tokenizers.ByteLevel.alphabet(),
-        ),
-    )
-    bpe.post_processor = processors.RobertaProcessing(("</s>", 2), ("<s>", 0))
-    tokenizer = RobertaTokenizerFast(
-        tokenizer_object=bpe,
-        bos_token="<s>",
-        eos_token="</s>",
-        sep_token="</s>",
-        cls_token="<s>",
-        unk_token="<unk>",
-        pad_token="<pad>",
-        mask_token="<mask>",
-        model_max_length=64,
-    )
-    torch.manual_seed(0)
-    config = RobertaConfig(
-        vocab_size=len(tokenizer),
-        hidden_size=32,
-        num_hidden_layers=2,
-        num_attention_heads=2,
-        intermediate_size=64,
-        max_position_embeddings=66,
-        pad_token_id=1,
-        bos_token_id=0,
-        eos_token_id=2,
-    )
-    RobertaForMaskedLM(config).save_pretrained(out)
-    tokenizer.save_pretrained(out)
-    return out
+    spec = UntrainedSpec(vocab_size=300, layers=2, hidden=32, heads=2, intermediate=64, max_length=64)
+    return untrained_roberta(TRAIN, tmp_path_factory.mktemp("tiny-roberta"), spec)
 
 
 def _cfg(model: Path | str, roberta: bool = False, **overrides: object) -> object:
@@ -383,3 +344,26 @@ def test_real_pretrained_minilm_offline(tmp_path: Path, monkeypatch: pytest.Monk
     mean = torch.nn.functional.normalize(mean, dim=-1)
     close, far = float(mean[0] @ mean[1]), float(mean[0] @ mean[2])
     assert close > 0.8 and far < 0.3 and close - far > 0.5
+
+
+def test_untrained_roberta_is_explicit_cached_and_sized_like_minilm(
+    tmp_path: Path, caplog: pytest.LogCaptureFixture
+) -> None:
+    from transformers import AutoConfig, AutoTokenizer
+
+    with caplog.at_level("WARNING", logger="vln"):
+        encoder = build_transformer(
+            _cfg("untrained", roberta=True), benchmark=Benchmark(), cache_dir=tmp_path, family="roberta"
+        )
+    assert "randomly initialised RoBERTa" in caplog.text
+    features, mask = encoder(VAL)
+    assert features.shape[-1] == 384 and bool(mask.any())
+    (built,) = (tmp_path / "untrained-roberta").iterdir()
+    config = AutoConfig.from_pretrained(built)
+    assert (config.model_type, config.num_hidden_layers, config.hidden_size) == ("roberta", 6, 384)
+    tokens = AutoTokenizer.from_pretrained(built).tokenize(TRAIN[0])
+    assert "<unk>" not in tokens and len(tokens) < len(TRAIN[0])  # merges learnt from the instructions
+    assert untrained_roberta(TRAIN, tmp_path) == built  # same texts: reused, not rebuilt
+    assert untrained_roberta(VAL, tmp_path) != built
+    with pytest.raises(UserError, match="use it with encoder=roberta"):
+        build_transformer(_cfg("untrained"), benchmark=Benchmark(), cache_dir=tmp_path)

@@ -16,6 +16,7 @@ from vln.plugins.envs.vlnce.simulator import (
     TURN_LEFT,
     TURN_RIGHT,
     SceneSpec,
+    ShortestPathFollower,
     Simulator,
     expert_trajectory,
     heading_from_quaternion,
@@ -105,3 +106,22 @@ def test_expert_reaches_the_goal(house, seed, sliding):
     walked = np.linalg.norm(np.diff(np.asarray(locations), axis=0), axis=1).sum()
     assert walked <= grid.geodesic_distance(start, goal) * 1.1 + 0.75
     assert len(locations) == 1 + actions.count(MOVE_FORWARD)
+
+
+def test_expert_walks_straight_on_a_bearing_between_two_headings(house):
+    """An open line whose bearing is half a turn off every heading: the expert keeps going forward
+    (habitat's one-turn bound) instead of turning at every step; with half a turn it zigzags."""
+    start, goal = np.array([-4.4, 0.0, 0.5]), np.array([-0.6, 0.0, -1.2])  # 4.2 m across one room
+    bearing = math.atan2(-(goal[0] - start[0]), -(goal[2] - start[2]))
+    turns = {}
+    for tolerance in (1.0, 0.5):
+        sim = Simulator(house)
+        sim.reset(start, bearing + math.radians(7.5) + 1e-4)
+        follower = ShortestPathFollower(sim, forward_tolerance=tolerance)
+        actions = []
+        while (a := follower.next_action(goal)) != STOP and len(actions) < 200:
+            sim.step(a)
+            actions.append(a)
+        assert house.navgrid.geodesic_distance(sim.state.position, goal) <= 0.5
+        turns[tolerance] = sum(a in (TURN_LEFT, TURN_RIGHT) for a in actions)
+    assert turns[1.0] <= 2 and turns[0.5] >= 10

@@ -111,10 +111,16 @@ def _glove(cfg: Any, *, benchmark: Any, **_: Any) -> Any:
     return build_glove(cfg, benchmark=benchmark)
 
 
-def _transformer(cfg: Any, *, benchmark: Any, cache_dir: Path, **_: Any) -> Any:
+def _bert(cfg: Any, *, benchmark: Any, cache_dir: Path, **_: Any) -> Any:
     from vln.plugins.encoders.transformer import build_transformer
 
     return build_transformer(cfg, benchmark=benchmark, cache_dir=Path(cache_dir))
+
+
+def _roberta(cfg: Any, *, benchmark: Any, cache_dir: Path, **_: Any) -> Any:
+    from vln.plugins.encoders.transformer import build_transformer
+
+    return build_transformer(cfg, benchmark=benchmark, cache_dir=Path(cache_dir), family="roberta")
 
 
 def _features(cfg: Any, *, benchmark: Any, **_: Any) -> Any:
@@ -130,8 +136,8 @@ def register_instruction_encoders(register: Any) -> None:
     OmegaConf.register_new_resolver("vln.minilm", lambda: str(find_packaged_minilm()), replace=True)
     register("lstm", _lstm, LSTMEncoderConfig)
     register("glove", _glove, GloveEncoderConfig)
-    register("bert", _transformer, BertEncoderConfig)
-    register("roberta", _transformer, RobertaEncoderConfig)
+    register("bert", _bert, BertEncoderConfig)
+    register("roberta", _roberta, RobertaEncoderConfig)
     register("features", _features, FeaturesEncoderConfig)
 
 

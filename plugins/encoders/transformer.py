@@ -35,6 +35,7 @@ from vln.plugins.encoders.hub import (
 )
 from vln.plugins.encoders.mlm import MLMSettings, mlm_finetuned
 from vln.plugins.encoders.padding import pad_sequences
+from vln.plugins.encoders.untrained import UNTRAINED, untrained_roberta
 from vln.progress import progress
 
 log = logging.getLogger("vln")
@@ -189,10 +190,26 @@ class TransformerInstructionEncoder(nn.Module):
         return features
 
 
-def build_transformer(cfg: Any, *, benchmark: Any, cache_dir: Path) -> TransformerInstructionEncoder:
-    model_dir = resolve_model_dir(cfg.model)
+def build_transformer(
+    cfg: Any, *, benchmark: Any, cache_dir: Path, family: str = "bert"
+) -> TransformerInstructionEncoder:
+    """``family``: the encoder group (bert | roberta); any checkpoint loads under either, but only
+    a RoBERTa can be built untrained."""
+    texts = [episode.instruction for episode in benchmark.episodes(benchmark.train_split)]
+    if cfg.model == UNTRAINED:
+        if family != "roberta":
+            raise UserError(f"encoder.model={UNTRAINED} builds a RoBERTa: use it with encoder=roberta")
+        model_dir = untrained_roberta(texts, Path(cache_dir))
+        log.warning(
+            "encoder.model=%s: a randomly initialised RoBERTa (BPE from %d training instructions), "
+            "not a pretrained one: %s",
+            UNTRAINED,
+            len(texts),
+            model_dir,
+        )
+    else:
+        model_dir = resolve_model_dir(cfg.model)
     if cfg.mlm.steps > 0:
-        texts = [episode.instruction for episode in benchmark.episodes(benchmark.train_split)]
         settings = MLMSettings(
             steps=cfg.mlm.steps,
             lr=cfg.mlm.lr,

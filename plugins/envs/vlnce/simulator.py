@@ -25,6 +25,7 @@ from .renderer import Boxes, CameraSpec, Renderer, sidecar_path
 STOP, MOVE_FORWARD, TURN_LEFT, TURN_RIGHT, LOOK_UP, LOOK_DOWN = range(6)
 ACTION_NAMES = ("STOP", "MOVE_FORWARD", "TURN_LEFT", "TURN_RIGHT", "LOOK_UP", "LOOK_DOWN")
 _EPS = 1e-6
+_MIN_PROGRESS = 0.02  # metres of geodesic progress that make a colliding forward step worth taking
 
 
 def heading_from_quaternion(q: np.ndarray | list[float]) -> float:
@@ -217,15 +218,20 @@ class ShortestPathFollower:
     """The expert: habitat's ShortestPathFollower in geodesic-path mode, on the grid.
 
     STOP within ``goal_radius`` (geodesic; VLN-CE's oracle action sensor uses 0.5 m), else turn
-    towards the first corner of the straight shortest path, else MOVE_FORWARD. Habitat goes
-    forward once the heading error is within one turn; this goes forward only once another turn
-    would not reduce it (error <= half a turn), which keeps the agent off obstacle corners. If
-    the forward step would be blocked (no sliding), it turns instead, towards the waypoint.
+    towards the first corner of the straight shortest path, else MOVE_FORWARD. As habitat's, it
+    goes forward once the heading error is within ``forward_tolerance`` turns (one). Half a turn,
+    this follower's first bound, made it zigzag: a bearing near the middle of two headings
+    crosses it at every step, so half its actions were turns (``benchmarks/expert.py``). A
+    forward step that collides counts only if it still brings the agent closer to the goal
+    (geodesic): sliding along a wall does, walking into one does not (then it turns towards the
+    waypoint), and a step that slides into the wall past a corner a few centimetres ahead cannot
+    trap it turning back and forth between two blocked headings.
     """
 
-    def __init__(self, sim: Simulator, goal_radius: float = 0.5) -> None:
+    def __init__(self, sim: Simulator, goal_radius: float = 0.5, forward_tolerance: float = 1.0) -> None:
         self.sim = sim
         self.goal_radius = goal_radius
+        self.forward_tolerance = forward_tolerance
         self._waypoint: np.ndarray | None = None
         self._goal: np.ndarray | None = None
 
@@ -251,7 +257,8 @@ class ShortestPathFollower:
         s = sim.state
         if abs(s.pitch) > _EPS:
             return LOOK_DOWN if s.pitch > 0 else LOOK_UP
-        if grid.geodesic_distance(s.position, goal) <= self.goal_radius:
+        here = grid.geodesic_distance(s.position, goal)
+        if here <= self.goal_radius:
             return STOP
         wp = self.waypoint(goal)
         if wp is None:
@@ -260,9 +267,9 @@ class ShortestPathFollower:
         if math.hypot(d[0], d[2]) < _EPS:
             return MOVE_FORWARD
         alpha = wrap_angle(math.atan2(-d[0], -d[2]) - s.heading)
-        if abs(alpha) <= sim.turn / 2 + _EPS:
+        if abs(alpha) <= self.forward_tolerance * sim.turn + _EPS:
             end, collided = sim.move(s.position, s.heading)
-            if not collided or np.hypot(*(end - s.position)[[0, 2]]) > 0.5 * sim.forward_step:
+            if not collided or grid.geodesic_distance(end, goal) < here - _MIN_PROGRESS:
                 return MOVE_FORWARD
         return TURN_LEFT if alpha > 0 else TURN_RIGHT
 
