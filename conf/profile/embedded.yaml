@@ -1,6 +1,6 @@
 # @package _global_
 # profile=embedded (the default): the thesis sweep (experiment=thesis/*) on the embedded benchmark
-# (env=rooms), sized for a 2-core CPU (one seed of the rows but RoBERTa's: 45 min here, README).
+# (env=rooms), sized for a 2-core CPU (one seed of all eleven rows: 27 min here, README).
 #
 # A profile comes before the experiment in the defaults list, so an experiment or the command line
 # can override any of it. This one only fills the `profile` node that the thesis experiments read
@@ -12,7 +12,8 @@
 # weights are never downloaded, so the RoBERTa rows use the checkpoint directory $VLN_ROBERTA names
 # (what save_pretrained writes) or, unset, `roberta-base` from the local Hugging Face cache; with
 # neither, those rows fail with the encoder's one-line error and `vln table` marks them failed.
-# Nothing is substituted.
+# Nothing is substituted: profile.roberta_model=untrained asks, by name, for a randomly initialised
+# MiniLM-sized RoBERTa with a BPE learnt from the training instructions (README, "Which checkpoints").
 profile:
   name: embedded
   bert_model: ${vln.minilm:}

@@ -37,6 +37,15 @@ def find_packaged_minilm() -> Path:
     return model_dir
 
 
+def _minilm_for_configs() -> str:
+    from vln.plugins.encoders.hub import MINILM_NOT_INSTALLED
+
+    try:
+        return str(find_packaged_minilm())
+    except UserError:
+        return MINILM_NOT_INSTALLED
+
+
 # --- instruction encoders -----------------------------------------------------------------------
 
 
@@ -133,7 +142,7 @@ def _features(cfg: Any, *, benchmark: Any, **_: Any) -> Any:
 def register_instruction_encoders(register: Any) -> None:
     from omegaconf import OmegaConf
 
-    OmegaConf.register_new_resolver("vln.minilm", lambda: str(find_packaged_minilm()), replace=True)
+    OmegaConf.register_new_resolver("vln.minilm", _minilm_for_configs, replace=True)
     register("lstm", _lstm, LSTMEncoderConfig)
     register("glove", _glove, GloveEncoderConfig)
     register("bert", _bert, BertEncoderConfig)
