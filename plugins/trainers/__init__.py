@@ -34,7 +34,10 @@ class DaggerConfig:
     start_iteration: int = 0  # 1 when fine-tuning a teacher-forced model (VLN-CE's *_tune recipes)
     epochs: int = 3  # passes over the aggregated data per round (VLN-CE 4)
     batch_size: int = 5
-    lr: float = 2.5e-4
+    # Adam. VLN-CE's 2.5e-4 (trainer=dagger_r2r) suits its frozen pretrained visual encoders; the
+    # default run's from-scratch CNN at 1e-3 starts to use the instruction within the budget
+    # (val_unseen SR 0.25 vs 0.21, blanked 0.14: README, Agents).
+    lr: float = 1e-3
     inflection_weight: float = 3.2
     grad_clip: float = 0.0
     num_envs: int = 1
