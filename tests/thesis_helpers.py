@@ -79,28 +79,12 @@ def tiny_bert(out: Path, texts: list[str]) -> Path:
 
 
 def tiny_roberta(out: Path, texts: list[str]) -> Path:
-    """A 2-layer, 32-d RoBERTa with a byte-level BPE trained on the benchmark's instructions."""
-    import torch
-    from tokenizers import Tokenizer, decoders, models, pre_tokenizers, processors, trainers
-    from transformers import RobertaConfig, RobertaForMaskedLM, RobertaTokenizerFast
+    """A 2-layer, 32-d RoBERTa with a byte-level BPE trained on the benchmark's instructions: what
+    ``encoder.model=untrained`` builds, tiny; made once under ``out`` and reused."""
+    from vln.plugins.encoders.untrained import UntrainedSpec, untrained_roberta
 
-    bpe = Tokenizer(models.BPE())
-    bpe.pre_tokenizer = pre_tokenizers.ByteLevel(add_prefix_space=False)
-    bpe.decoder = decoders.ByteLevel()
-    bpe.train_from_iterator(texts, trainers.BpeTrainer(
-        vocab_size=400, special_tokens=["<s>", "<pad>", "</s>", "<unk>", "<mask>"],
-        initial_alphabet=pre_tokenizers.ByteLevel.alphabet()))
-    bpe.post_processor = processors.RobertaProcessing(("</s>", 2), ("<s>", 0))
-    tokenizer = RobertaTokenizerFast(
-        tokenizer_object=bpe, bos_token="<s>", eos_token="</s>", sep_token="</s>", cls_token="<s>",
-        unk_token="<unk>", pad_token="<pad>", mask_token="<mask>", model_max_length=128)
-    torch.manual_seed(0)
-    config = RobertaConfig(
-        vocab_size=len(tokenizer), hidden_size=32, num_hidden_layers=2, num_attention_heads=2,
-        intermediate_size=64, max_position_embeddings=130, pad_token_id=1, bos_token_id=0, eos_token_id=2)
-    RobertaForMaskedLM(config).save_pretrained(out)
-    tokenizer.save_pretrained(out)
-    return out
+    spec = UntrainedSpec(vocab_size=400, layers=2, hidden=32, heads=2, intermediate=64, max_length=128)
+    return untrained_roberta(texts, out, spec)
 
 
 def vln(*args: str, cwd: Path, env: dict[str, str], timeout: float = 900) -> subprocess.CompletedProcess[str]:
@@ -125,13 +109,12 @@ def table_rows(csv_text: str) -> dict[str, dict[str, Any]]:
 def thesis_world(base: Path) -> dict[str, Path]:
     """The tiny benchmark and models under ``base`` (pytest's session temp dir), made once per
     session whichever test module asks first: generation and model files are reused if present."""
-    world = {"root": base, "data": base / "data", "cache": base / "cache", "bert": base / "tiny-bert",
-             "roberta": base / "tiny-roberta"}
+    world = {"root": base, "data": base / "data", "cache": base / "cache", "bert": base / "tiny-bert"}
     dataset = tiny_rooms(world["data"])
     texts = instructions(dataset)
-    for name, build in (("bert", tiny_bert), ("roberta", tiny_roberta)):
-        if not (world[name] / "config.json").is_file():
-            build(world[name], texts)
+    if not (world["bert"] / "config.json").is_file():
+        tiny_bert(world["bert"], texts)
+    world["roberta"] = tiny_roberta(base / "tiny-roberta", texts)
     return world
 
 
