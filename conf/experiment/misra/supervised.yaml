@@ -1,8 +1,10 @@
 # @package _global_
 # Misra et al. 2017, SUPERVISED: log-likelihood of the demonstrations, Adam 1e-3, 32 steps per update.
-# CPU budget (one core, ~110 training frames/s): 8 epochs of 2,000 episodes (each epoch a fresh
-# shuffle of the corpus: 16k demonstrations, ~230k frames, 1.35 passes; the paper trained for days),
-# selection on the first 150 dev episodes after each.
+# CPU budget (one core, ~112 training frames/s): 2 epochs, each a whole pass over the training split
+# (episodes_per_epoch 0: 11,871 demonstrations, 184k frames, 27 min) in a fresh shuffle, selection on
+# the first 150 dev episodes after each. The released agent trains up to 1,000 epochs with early
+# stopping and one update per demonstration from a 2,000-frame replay (~2.2 uses of each frame per
+# epoch, here 1); README, Blocks world.
 # stop_weight 13 (the paper: 1): a demonstration has 13.3 moves and one STOP; weighting STOP by the
 # moves it follows balances STOP against moving, so the short-trained policy stops instead of
 # repeating its last move to the horizon (README, Blocks world).
@@ -17,8 +19,8 @@ defaults:
 
 num_threads: 1
 trainer:
-  epochs: 8
-  episodes_per_epoch: 2000
+  epochs: 2
+  episodes_per_epoch: 0
   select_episodes: 150
   stop_weight: 13.0
   collect_episodes: 48
