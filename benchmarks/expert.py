@@ -22,7 +22,6 @@ from train import build, compose
 
 def play(benchmark: object, split: str, episodes: int, tolerance: float) -> dict[str, float]:
     env = benchmark.make_env(split)
-    env.reset()
     actions: Counter[int] = Counter()
     inflections = steps = 0
     metrics: Counter[str] = Counter()

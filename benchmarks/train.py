@@ -61,16 +61,12 @@ def build(cfg: Any) -> tuple[Any, Any]:
     return benchmark, policy
 
 
-class _Quiet:
-    def log_metrics(self, step: int, metrics: dict[str, float]) -> None:
-        pass
-
-
 def worker(args: argparse.Namespace) -> None:
     """One batch size in this process: the trainer's updates over stored episodes, then peak RSS."""
     import torch
 
     from vln.checkpoints import CheckpointManager
+    from vln.experiment import MultiLogger
     from vln.interfaces import TrainContext
     from vln.plugins.trainers.imitation import Learner
     from vln.rollout import EpisodeFile, Rollout
@@ -81,7 +77,7 @@ def worker(args: argparse.Namespace) -> None:
     benchmark, policy = build(cfg)
     episodes = EpisodeFile(args.data)
     with tempfile.TemporaryDirectory() as run_dir:
-        ctx = TrainContext(cfg=cfg, benchmark=benchmark, policy=policy, aux_tasks={}, logger=_Quiet(),
+        ctx = TrainContext(cfg=cfg, benchmark=benchmark, policy=policy, aux_tasks={}, logger=MultiLogger([]),
                            run_dir=Path(run_dir), checkpoints=CheckpointManager(run_dir), seed=0)
         learner = Learner(ctx, cfg.trainer, "benchmark")
 

@@ -10,6 +10,7 @@ Visual encoders map ``rgb`` (..., H, W, 3) uint8 / ``depth`` (..., H, W, 1) floa
 
 from __future__ import annotations
 
+import functools
 import importlib.util
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -120,16 +121,10 @@ def _glove(cfg: Any, *, benchmark: Any, **_: Any) -> Any:
     return build_glove(cfg, benchmark=benchmark)
 
 
-def _bert(cfg: Any, *, benchmark: Any, cache_dir: Path, **_: Any) -> Any:
+def _transformer(cfg: Any, *, benchmark: Any, cache_dir: Path, family: str = "bert", **_: Any) -> Any:
     from vln.plugins.encoders.transformer import build_transformer
 
-    return build_transformer(cfg, benchmark=benchmark, cache_dir=Path(cache_dir))
-
-
-def _roberta(cfg: Any, *, benchmark: Any, cache_dir: Path, **_: Any) -> Any:
-    from vln.plugins.encoders.transformer import build_transformer
-
-    return build_transformer(cfg, benchmark=benchmark, cache_dir=Path(cache_dir), family="roberta")
+    return build_transformer(cfg, benchmark=benchmark, cache_dir=Path(cache_dir), family=family)
 
 
 def _features(cfg: Any, *, benchmark: Any, **_: Any) -> Any:
@@ -145,8 +140,8 @@ def register_instruction_encoders(register: Any) -> None:
     OmegaConf.register_new_resolver("vln.minilm", _minilm_for_configs, replace=True)
     register("lstm", _lstm, LSTMEncoderConfig)
     register("glove", _glove, GloveEncoderConfig)
-    register("bert", _bert, BertEncoderConfig)
-    register("roberta", _roberta, RobertaEncoderConfig)
+    register("bert", _transformer, BertEncoderConfig)
+    register("roberta", functools.partial(_transformer, family="roberta"), RobertaEncoderConfig)
     register("features", _features, FeaturesEncoderConfig)
 
 

@@ -364,10 +364,10 @@ def supervised_epoch(run: Run, *, tag: int, episodes: int, description: str) -> 
     names = list(benchmark.action_names)
     stop = names.index("STOP")
     teacher = OraclePolicy(len(names), stop)
-    stop_weight = float(getattr(run.cfg, "stop_weight", 1.0))  # absent: the paper loss
+    stop_weight = float(run.cfg.stop_weight)
     # steps of a Markov policy (no recurrent state, no aux task reading whole episodes) may be mixed
     by_step = (
-        bool(getattr(run.cfg, "step_minibatches", False))
+        bool(run.cfg.step_minibatches)
         and run.pass_valid
         and bool(getattr(run.policy, "markov", False))
         and not run.aux_tasks
