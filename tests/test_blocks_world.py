@@ -62,6 +62,16 @@ def test_a_straight_demonstration_is_shortest():
     assert sorted(moves) == sorted([W.action_of(0, N)] * 3 + [W.action_of(0, E)] * 2)
 
 
+def test_an_open_demonstration_is_one_l_whose_first_leg_is_the_longer_way():
+    # "two left and five up": the block goes up first (the main direction), turns once
+    start = np.array([[0.0, 0.0], [-0.9, -0.9]])
+    for target, first, second in (([0.5, -0.2], N, E), ([-0.2, 0.5], WEST, S), ([-0.3, -0.3], S, E)):
+        moves = W.plan_block(start, 0, np.array(target), RULES, max_moves=39)
+        legs = [m % 4 for m in moves]
+        n_first = max(abs(round(t / RULES.step)) for t in target)
+        assert legs == [first] * n_first + [second] * (len(moves) - n_first), target
+
+
 def test_the_demonstration_detours_around_a_wall_and_never_enters_a_block():
     # a wall of blocks between the start and the goal, open only at its far end
     wall = [[0.3, z] for z in np.arange(-0.9, 0.61, 0.16)]

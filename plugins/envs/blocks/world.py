@@ -113,33 +113,47 @@ def plan_block(positions: np.ndarray, block: int, target: np.ndarray, rules: Rul
 
 
 def _astar(free: np.ndarray, start: tuple[int, int], goal: tuple[int, int]) -> list[int]:
-    """Directions of a shortest 4-connected path over ``free`` cells (goal known reachable)."""
-    def h(c: tuple[int, int]) -> int:
-        return abs(c[0] - goal[0]) + abs(c[1] - goal[1])
+    """Directions of a shortest 4-connected path over ``free`` cells (goal known reachable).
 
-    best = {start: 0}
-    parent: dict[tuple[int, int], tuple[tuple[int, int], int]] = {}
-    heap = [(h(start), 0, start)]
+    Of the many shortest paths, the L whose first leg runs along the axis with more of the way to
+    go (x on a tie), turning only when that leg is done or blocked: the first move is then the
+    instruction's main direction ("left of the BMW block" starts by going left) rather than the
+    outcome of a tie-break. A* (Manhattan heuristic, searched from the goal) gives the cells of
+    shortest paths their distance to the goal; the walk from the start steps to one a move nearer.
+    """
+    def h(c: tuple[int, int]) -> int:
+        return abs(c[0] - start[0]) + abs(c[1] - start[1])
+
+    to_goal = {goal: 0}
+    heap = [(h(goal), 0, goal)]
     while heap:
         _, cost, cell = heapq.heappop(heap)
-        if cell == goal:
-            break
-        if cost > best[cell]:
+        if cost > to_goal[cell]:
             continue
-        for d, (di, dj) in enumerate(DIRECTIONS):
+        if cell == start:
+            break
+        for di, dj in DIRECTIONS:
             nxt = (cell[0] + int(di), cell[1] + int(dj))
             if not (0 <= nxt[0] < free.shape[0] and 0 <= nxt[1] < free.shape[1]) or not free[nxt]:
                 continue
-            if cost + 1 < best.get(nxt, _FAR):
-                best[nxt] = cost + 1
-                parent[nxt] = (cell, d)
+            if cost + 1 < to_goal.get(nxt, _FAR):
+                to_goal[nxt] = cost + 1
                 heapq.heappush(heap, (cost + 1 + h(nxt), cost + 1, nxt))
     directions: list[int] = []
-    cell = goal
-    while cell != start:
-        cell, d = parent[cell]
+    cell = start
+    while cell != goal:
+        left = np.subtract(goal, cell)
+        # keep going while that still gets nearer; else toward the goal along the longer way left
+        order = sorted(range(NUM_DIRECTIONS), key=lambda d: (
+            not (directions and d == directions[-1] and DIRECTIONS[d] @ left > 0),
+            -int(DIRECTIONS[d] @ np.sign(left)), -abs(int(DIRECTIONS[d] @ left)), d))
+        for d in order:
+            nxt = (cell[0] + int(DIRECTIONS[d][0]), cell[1] + int(DIRECTIONS[d][1]))
+            if to_goal.get(nxt, _FAR) == to_goal[cell] - 1:
+                break
         directions.append(d)
-    return directions[::-1]
+        cell = nxt
+    return directions
 
 
 def demonstration(start: np.ndarray, goal: np.ndarray, block: int, rules: Rules, *,
