@@ -1,0 +1,98 @@
+"""Which goal an agent went to: does it fail by getting lost, or by walking to the wrong goal?
+
+    python benchmarks/goal_choice.py <run dir> [<run dir> ...] [--split val_unseen]
+
+A start of the rooms benchmark has ``goals_per_start`` goals at least ``goal_separation`` apart,
+each with its own instructions, so an agent that reaches *a* goal without reading reaches the
+instructed one about once in that many. For every run (its ``episodes.jsonl`` and ``config.json``)
+this prints SR, how many failed episodes ended within the success radius of another goal of the
+same start, the SR a goal picked at random would give with the same navigation
+(reached-any-goal / goals per start), and how far along the reference path a failed episode
+stayed within 1 m of it before leaving it.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+from collections import defaultdict
+from pathlib import Path
+
+import numpy as np
+from omegaconf import OmegaConf
+
+from vln.plugins.envs.rooms.dataset import dataset_dir, spec_from_config
+from vln.plugins.envs.vlnce.episodes import read_json_gz
+
+SUCCESS_RADIUS = 3.0
+
+
+def _followed(reference: np.ndarray, path: np.ndarray, tolerance: float = 1.0) -> float:
+    """Share of the reference path's length covered before the agent is first > tolerance off it."""
+    dense = [reference[0]]
+    for a, b in zip(reference[:-1], reference[1:], strict=True):
+        n = max(1, int(np.linalg.norm(b - a) / 0.05))
+        dense += [a + (b - a) * (t + 1) / n for t in range(n)]
+    points = np.array(dense)
+    along = np.r_[0.0, np.cumsum(np.linalg.norm(np.diff(points, axis=0), axis=1))]
+    progress = 0.0
+    for q in path:
+        gap = np.linalg.norm(points - q, axis=1)
+        if gap.min() > tolerance:
+            break
+        progress = max(progress, along[gap.argmin()])
+    return progress / max(along[-1], 1e-9)
+
+
+def analyse(run: Path, split: str) -> dict[str, float]:
+    cfg = OmegaConf.create(json.loads((run / "config.json").read_text()))
+    data_root = dataset_dir(Path(cfg.env.data_dir or cfg.data_dir).expanduser(), spec_from_config(cfg.env))
+    episodes = {str(e["episode_id"]): e
+                for e in read_json_gz(data_root / "episodes" / split / f"{split}.json.gz")["episodes"]}
+    goals_of_start: dict[tuple, list[np.ndarray]] = defaultdict(list)
+    for e in episodes.values():
+        start = (e["scene_id"], *np.round(e["start_position"], 2))
+        goal = np.array(e["goals"][0]["position"])[[0, 2]]
+        if not any(np.linalg.norm(goal - g) < 1e-3 for g in goals_of_start[start]):
+            goals_of_start[start].append(goal)
+    rows = [json.loads(line) for line in (run / "episodes.jsonl").read_text().splitlines()]
+    rows = [r for r in rows if r["split"] == split]
+    success, wrong_goal, any_goal, followed, n_goals = [], [], [], [], []
+    for r in rows:
+        e = episodes[str(r["episode_id"])]
+        goals = goals_of_start[(e["scene_id"], *np.round(e["start_position"], 2))]
+        own = np.array(e["goals"][0]["position"])[[0, 2]]
+        end = np.array(r["path"][-1])[[0, 2]]
+        ok = r["metrics"]["sr"] > 0
+        others = [g for g in goals if np.linalg.norm(g - own) > 1e-3]
+        other = min((np.linalg.norm(end - g) for g in others), default=np.inf)
+        success.append(ok)
+        wrong_goal.append(not ok and other <= SUCCESS_RADIUS)
+        any_goal.append(ok or other <= SUCCESS_RADIUS)
+        n_goals.append(len(goals))
+        if not ok:
+            reference, path = np.array(e["reference_path"]), np.array(r["path"])
+            followed.append(_followed(reference[:, [0, 2]], path[:, [0, 2]]))
+    fails = max(1, len(rows) - sum(success))
+    return {
+        "episodes": len(rows),
+        "sr": float(np.mean(success)),
+        "failed at another goal": sum(wrong_goal) / fails,
+        "sr, goal picked at random": float(np.mean(any_goal) / np.mean(n_goals)),
+        "failed: reference followed (median)": float(np.median(followed)) if followed else float("nan"),
+    }
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("runs", nargs="+", type=Path)
+    parser.add_argument("--split", default="val_unseen")
+    args = parser.parse_args()
+    for run in args.runs:
+        stats = analyse(run, args.split)
+        print(f"{run}: " + ", ".join(f"{k} {v:.3f}" if isinstance(v, float) else f"{k} {v}"
+                                     for k, v in stats.items()))
+
+
+if __name__ == "__main__":
+    main()
