@@ -21,6 +21,8 @@ from pathlib import Path
 import numpy as np
 from omegaconf import OmegaConf
 
+from vln.experiment import EPISODES
+from vln.io import read_jsonl
 from vln.plugins.envs.rooms.dataset import dataset_dir, spec_from_config
 from vln.plugins.envs.vlnce.episodes import read_json_gz
 
@@ -55,8 +57,7 @@ def analyse(run: Path, split: str) -> dict[str, float]:
         goal = np.array(e["goals"][0]["position"])[[0, 2]]
         if not any(np.linalg.norm(goal - g) < 1e-3 for g in goals_of_start[start]):
             goals_of_start[start].append(goal)
-    rows = [json.loads(line) for line in (run / "episodes.jsonl").read_text().splitlines()]
-    rows = [r for r in rows if r["split"] == split]
+    rows = [r for r in read_jsonl(run / EPISODES) if r["split"] == split]
     success, wrong_goal, any_goal, followed, n_goals = [], [], [], [], []
     for r in rows:
         e = episodes[str(r["episode_id"])]
