@@ -7,15 +7,18 @@ each with its own instructions, so an agent that reaches *a* goal without readin
 instructed one about once in that many. For every run (its ``episodes.jsonl`` and ``config.json``)
 this prints SR, how many failed episodes ended within the success radius of another goal of the
 same start, the SR a goal picked at random would give with the same navigation
-(reached-any-goal / goals per start), and how far along the reference path a failed episode
-stayed within 1 m of it before leaving it.
+(reached-any-goal / goals per start), how far along the reference path a failed episode
+stayed within 1 m of it before leaving it, and how often the episodes of one start that reached a
+goal reached the same one ("same goal per start": the share going to the start's most frequent
+goal, averaged over starts with at least 3 such episodes; ~1/3 for an agent that goes where each
+instruction says, 1.0 for one that takes a start's habitual route whatever it reads).
 """
 
 from __future__ import annotations
 
 import argparse
 import json
-from collections import defaultdict
+from collections import Counter, defaultdict
 from pathlib import Path
 
 import numpy as np
@@ -59,14 +62,19 @@ def analyse(run: Path, split: str) -> dict[str, float]:
             goals_of_start[start].append(goal)
     rows = [r for r in read_jsonl(run / EPISODES) if r["split"] == split]
     success, wrong_goal, any_goal, followed, n_goals = [], [], [], [], []
+    reached_by_start: dict[tuple, list[int]] = defaultdict(list)
     for r in rows:
         e = episodes[str(r["episode_id"])]
-        goals = goals_of_start[(e["scene_id"], *np.round(e["start_position"], 2))]
+        start = (e["scene_id"], *np.round(e["start_position"], 2))
+        goals = goals_of_start[start]
         own = np.array(e["goals"][0]["position"])[[0, 2]]
         end = np.array(r["path"][-1])[[0, 2]]
         ok = r["metrics"]["sr"] > 0
         others = [g for g in goals if np.linalg.norm(g - own) > 1e-3]
         other = min((np.linalg.norm(end - g) for g in others), default=np.inf)
+        distances = [np.linalg.norm(end - g) for g in goals]
+        if min(distances) <= SUCCESS_RADIUS:
+            reached_by_start[start].append(int(np.argmin(distances)))
         success.append(ok)
         wrong_goal.append(not ok and other <= SUCCESS_RADIUS)
         any_goal.append(ok or other <= SUCCESS_RADIUS)
@@ -75,12 +83,14 @@ def analyse(run: Path, split: str) -> dict[str, float]:
             reference, path = np.array(e["reference_path"]), np.array(r["path"])
             followed.append(_followed(reference[:, [0, 2]], path[:, [0, 2]]))
     fails = max(1, len(rows) - sum(success))
+    habit = [Counter(r).most_common(1)[0][1] / len(r) for r in reached_by_start.values() if len(r) >= 3]
     return {
         "episodes": len(rows),
         "sr": float(np.mean(success)),
         "failed at another goal": sum(wrong_goal) / fails,
         "sr, goal picked at random": float(np.mean(any_goal) / np.mean(n_goals)),
         "failed: reference followed (median)": float(np.median(followed)) if followed else float("nan"),
+        "same goal per start": float(np.mean(habit)) if habit else float("nan"),
     }
 
 
