@@ -3,9 +3,9 @@
 # The paper starts from 2 epochs of SUPERVISED with the direction head re-drawn (init_epochs); on
 # CPU start from a SUPERVISED run instead: checkpoint=<run>/checkpoints/best trainer.init_epochs=0
 # (the head is still re-drawn); a SUPERVISED run of the experiment's 2 whole passes is the paper's
-# 2-epoch start. CPU budget: 2 epochs of 400 episodes (the third round's run, on what was left of
-# the session; the paper trains up to 1,000 epochs of 11,196), selection on 150 dev episodes after
-# each (and once before the first, on the re-drawn head).
+# 2-epoch start. CPU budget: 24 epochs of 400 episodes (~90 min on one core; the fifth round's
+# run, README "Blocks world"; the paper trains up to 1,000 epochs of 11,196), selection on 150 dev
+# episodes after each (and once before the first, on the re-drawn head).
 defaults:
   - override /env: blocks
   - override /encoder: null
@@ -17,7 +17,7 @@ num_threads: 1
 env:
   reward_shaping: full
 trainer:
-  epochs: 2
+  epochs: 24
   episodes_per_epoch: 400
   init_epochs: 2
   init_episodes: 2000
