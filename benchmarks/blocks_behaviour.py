@@ -2,13 +2,13 @@
 
     python benchmarks/blocks_behaviour.py <run dir> [<run dir> ...] [--split dev]
 
-A greedy Markov policy that has learnt "undo the last move" (which the bandit's F1 shaping pays
-for after every sampled wrong move) but not where the block should go moves it one cell and back
-until the horizon: its distance error is then STOP's, although it never stops. For every run (its
-``episodes.jsonl`` and ``config.json``) this prints, over the episodes of ``--split``: mean steps,
-the share that ran to the horizon, that ended where they started, that spent their last 10 steps
-on at most two cells, that came within one block length of the goal at some step (the instructed
-block's path against its goal), and of those the share that also ended there.
+A greedy Markov policy that has learnt "undo the last move" (which the bandit's F1 shaping pays for
+after every sampled wrong move) but not where the block should go moves it one cell and back until
+the horizon; rocking where it started, it scores what STOP does, although it never stops. For every
+run (its ``episodes.jsonl`` and ``config.json``) this prints, over the episodes of ``--split``: mean
+steps, the share that ran to the horizon, that ended where they started, that spent their last 10
+steps on at most two cells, that came within one block length of the goal at some step (the
+instructed block's path against its goal), and of those the share that also ended there.
 """
 
 from __future__ import annotations
