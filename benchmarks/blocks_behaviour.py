@@ -22,15 +22,14 @@ import numpy as np
 from vln.experiment import EPISODES
 from vln.io import read_jsonl
 from vln.plugins.envs.blocks.data import load_split, resolve_data_dir
+from vln.plugins.envs.blocks.env import as_config
 
 ROCKING_WINDOW = 10
 
 
 def behaviour(run: Path, split: str) -> dict[str, float]:
-    env = json.loads((run / "config.json").read_text())["env"]
-    horizon = int(env.get("horizon", 40))
-    data_dir = resolve_data_dir(str(env.get("data_dir", "")), None)
-    episodes = {e.episode_id: e for e in load_split(data_dir, split)}
+    env = as_config(json.loads((run / "config.json").read_text())["env"])
+    episodes = {e.episode_id: e for e in load_split(resolve_data_dir(env.data_dir, None), split)}
     records = [r for r in read_jsonl(run / EPISODES) if r.get("split") == split]
     if not records:
         raise SystemExit(f"{run / EPISODES}: no {split} episodes")
@@ -40,7 +39,7 @@ def behaviour(run: Path, split: str) -> dict[str, float]:
         path = np.asarray(r["path"], dtype=float)[:, [0, 2]]
         to_goal = np.linalg.norm(path - ep.goal[ep.block], axis=1) / ep.side_length
         steps.append(int(r["steps"]))
-        horizon_hit += int(r["steps"]) >= horizon
+        horizon_hit += int(r["steps"]) >= env.horizon
         still += bool(np.abs(path[-1] - path[0]).max() < 1e-6)
         tail = path[-ROCKING_WINDOW:]
         rocking += len(path) > ROCKING_WINDOW and len({tuple(np.round(p, 4)) for p in tail}) <= 2
@@ -63,8 +62,8 @@ def main() -> None:
     keys = list(next(iter(rows.values())))
     print("| run | " + " | ".join(keys) + " |")
     print("|---|" + "---:|" * len(keys))
+    formats = {"episodes": ".0f", "mean steps": ".1f"}
     for run, row in rows.items():
-        formats = {"episodes": ".0f", "mean steps": ".1f"}
         cells = [format(row[k], formats.get(k, ".2f")) for k in keys]
         print(f"| {run.name} | " + " | ".join(cells) + " |")
 

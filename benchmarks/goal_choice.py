@@ -49,6 +49,14 @@ def _followed(reference: np.ndarray, path: np.ndarray, tolerance: float = 1.0) -
     return progress / max(along[-1], 1e-9)
 
 
+def _start(episode: dict) -> tuple:
+    return (episode["scene_id"], *np.round(episode["start_position"], 2))
+
+
+def _goal(episode: dict) -> np.ndarray:
+    return np.array(episode["goals"][0]["position"])[[0, 2]]
+
+
 def analyse(run: Path, split: str) -> dict[str, float]:
     cfg = OmegaConf.create(json.loads((run / "config.json").read_text()))
     data_root = dataset_dir(Path(cfg.env.data_dir or cfg.data_dir).expanduser(), spec_from_config(cfg.env))
@@ -56,25 +64,22 @@ def analyse(run: Path, split: str) -> dict[str, float]:
                 for e in read_json_gz(data_root / "episodes" / split / f"{split}.json.gz")["episodes"]}
     goals_of_start: dict[tuple, list[np.ndarray]] = defaultdict(list)
     for e in episodes.values():
-        start = (e["scene_id"], *np.round(e["start_position"], 2))
-        goal = np.array(e["goals"][0]["position"])[[0, 2]]
-        if not any(np.linalg.norm(goal - g) < 1e-3 for g in goals_of_start[start]):
-            goals_of_start[start].append(goal)
+        goal = _goal(e)
+        if not any(np.linalg.norm(goal - g) < 1e-3 for g in goals_of_start[_start(e)]):
+            goals_of_start[_start(e)].append(goal)
     rows = [r for r in read_jsonl(run / EPISODES) if r["split"] == split]
     success, wrong_goal, any_goal, followed, n_goals = [], [], [], [], []
     reached_by_start: dict[tuple, list[int]] = defaultdict(list)
     for r in rows:
         e = episodes[str(r["episode_id"])]
-        start = (e["scene_id"], *np.round(e["start_position"], 2))
-        goals = goals_of_start[start]
-        own = np.array(e["goals"][0]["position"])[[0, 2]]
+        goals = np.array(goals_of_start[_start(e)])
         end = np.array(r["path"][-1])[[0, 2]]
         ok = r["metrics"]["sr"] > 0
-        others = [g for g in goals if np.linalg.norm(g - own) > 1e-3]
-        other = min((np.linalg.norm(end - g) for g in others), default=np.inf)
-        distances = [np.linalg.norm(end - g) for g in goals]
-        if min(distances) <= SUCCESS_RADIUS:
-            reached_by_start[start].append(int(np.argmin(distances)))
+        distances = np.linalg.norm(goals - end, axis=1)
+        own = np.linalg.norm(goals - _goal(e), axis=1) < 1e-3
+        other = distances[~own].min(initial=np.inf)
+        if distances.min() <= SUCCESS_RADIUS:
+            reached_by_start[_start(e)].append(int(distances.argmin()))
         success.append(ok)
         wrong_goal.append(not ok and other <= SUCCESS_RADIUS)
         any_goal.append(ok or other <= SUCCESS_RADIUS)

@@ -1,7 +1,7 @@
 """Training throughput and memory of the default agent (CMA on env=rooms, lstm + cnn encoders).
 
     python benchmarks/train.py [--batches 1 8 16] [--updates 6] [--eval-episodes 20] [--busy-threads 1 2]
-                               [--checkpoint RUN_DIR/checkpoints/final] [overrides...]
+                               [--profile] [--checkpoint RUN_DIR/checkpoints/final] [overrides...]
 
 Figures: training frames/s (the trainers' own update, ``imitation.Learner.update``: sequence-mode
 forward over a batch of whole expert episodes, inflection-weighted loss, backward, Adam step;
@@ -13,6 +13,9 @@ is meaningful). Each batch size runs in its own process so its peak RSS is its o
 are the composed default config of ``vln run`` (Hydra overrides after the options apply, e.g.
 ``env.resolution=128``). The thesis trained at batch 1 because that is what fit its 8 GB GPU; the
 table shows how far a CPU machine's RAM goes.
+
+``--profile`` splits one batch-5 update's self CPU time (torch.profiler) into convolutions, matrix
+products and the rest: where a faster update would have to come from.
 
 ``--busy-threads`` repeats the batch-5 training figure with 1 and 2 torch threads while another
 process spins on one core (a shared machine): why the default ``num_threads`` is 1.
@@ -92,10 +95,29 @@ def worker(args: argparse.Namespace) -> None:
             learner.update(b)
             seconds += time.perf_counter() - start
             frames += int(b.valid.sum())
+        shares = _profile(learner, batch(args.updates + 1)) if args.profile else {}
     rss_mb = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
     print(json.dumps({"batch": args.batch, "frames_per_s": frames / seconds, "frames": frames,
                       "seconds": seconds, "peak_rss_mb": rss_mb,
-                      "mean_steps": frames / (args.updates * args.batch)}))
+                      "mean_steps": frames / (args.updates * args.batch), "profile": shares}))
+
+
+PROFILE_GROUPS = {"convolutions (forward + backward)": ("convolution",),
+                  "matrix products (GRUs, linear layers)": ("aten::mm", "aten::addmm", "aten::bmm")}
+
+
+def _profile(learner: Any, batch: Any) -> dict[str, float]:
+    """Shares of one update's self CPU time by kind of op (torch.profiler)."""
+    from torch.profiler import ProfilerActivity, profile
+
+    with profile(activities=[ProfilerActivity.CPU]) as prof:
+        learner.update(batch)
+    events = prof.key_averages()
+    total = sum(e.self_cpu_time_total for e in events)
+    shares = {group: sum(e.self_cpu_time_total for e in events if any(k in e.key for k in keys)) / total
+              for group, keys in PROFILE_GROUPS.items()}
+    shares["everything else (small autograd and tensor ops)"] = 1.0 - sum(shares.values())
+    return shares
 
 
 def _spin() -> None:
@@ -103,9 +125,11 @@ def _spin() -> None:
         pass
 
 
-def _train_row(args: argparse.Namespace, data: Path, batch: int, threads: int) -> dict[str, Any]:
+def _train_row(args: argparse.Namespace, data: Path, batch: int, threads: int,
+               profile: bool = False) -> dict[str, Any]:
     command = [sys.executable, __file__, "--worker", "--batch", str(batch), "--data", str(data),
-               "--updates", str(args.updates), "--threads", str(threads), *args.overrides]
+               "--updates", str(args.updates), "--threads", str(threads), *(["--profile"] * profile),
+               *args.overrides]
     out = subprocess.run(command, capture_output=True, text=True, check=True)
     return json.loads(out.stdout.strip().splitlines()[-1])
 
@@ -120,6 +144,8 @@ def main() -> None:
     parser.add_argument("--busy-threads", type=int, nargs="*", default=[],
                         help="thread counts to time at batch 5 beside a process spinning on one core")
     parser.add_argument("--checkpoint", default="", help="policy weights for the evaluation figures")
+    parser.add_argument("--profile", action="store_true",
+                        help="where one batch-5 update's CPU time goes, by kind of op")
     parser.add_argument("--worker", action="store_true", help=argparse.SUPPRESS)
     parser.add_argument("--batch", type=int, default=1, help=argparse.SUPPRESS)
     parser.add_argument("--data", default="", help=argparse.SUPPRESS)
@@ -159,6 +185,12 @@ def main() -> None:
         for batch in args.batches:
             row = _train_row(args, data, batch, args.threads)
             print(f"| {batch} | {row['frames_per_s']:.0f} | {row['peak_rss_mb']:.0f} |", flush=True)
+        if args.profile:
+            row = _train_row(args, data, 5, args.threads, profile=True)
+            print("| one update, batch 5 | share of self CPU time |")
+            print("|---|---:|")
+            for group, share in row["profile"].items():
+                print(f"| {group} | {share:.0%} |", flush=True)
         if args.busy_threads:
             import multiprocessing
 
