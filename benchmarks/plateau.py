@@ -15,7 +15,7 @@ be tried in seconds first. Variants are ``policy field=value`` or ``trainer fiel
 from __future__ import annotations
 
 import argparse
-import math
+import logging
 import platform
 import sys
 import tempfile
@@ -69,8 +69,6 @@ def main() -> None:
     unknown = [v for v in args.variants if v not in VARIANTS]
     if unknown:
         parser.error(f"unknown variant {unknown[0]!r}; choose from {', '.join(VARIANTS)}")
-    import logging
-
     logging.disable(logging.INFO)  # the trainer's progress lines
     print(f"# {platform.machine()}, Python {platform.python_version()}, one thread; "
           f"gain after epochs {args.every}, {2 * args.every}, ... {args.epochs}")
@@ -78,7 +76,7 @@ def main() -> None:
         for seed in (int(x) for x in args.seeds.split(",")):
             start = time.perf_counter()
             gains = run(name, seed, args.epochs)
-            reads = next((i + 1 for i, g in enumerate(gains) if math.isfinite(g) and g >= READS), None)
+            reads = next((i + 1 for i, g in enumerate(gains) if g >= READS), None)
             shown = " ".join(f"{g:5.2f}" for g in gains[args.every - 1::args.every])
             when = f"gain >= {READS} at epoch {reads}" if reads else f"gain < {READS} throughout"
             seconds = time.perf_counter() - start
