@@ -42,6 +42,23 @@ def test_box_renderer_matches_embree(house, seed, size, hfov):
     assert rgb_b.dtype == np.uint8 and depth_b.dtype == np.float32
 
 
+def test_box_ids_name_the_box_whose_face_each_pixel_shows(house):
+    box = house.renderer.box
+    rng = np.random.default_rng(3)
+    cam = CameraSpec(48, 64, 90.0, 0.0, 10.0)
+    eye = house.navgrid.sample_navigable(rng, 1)[0] + [0, 1.25, 0]
+    rgb, _ = box.render(eye, 0.7, cam)
+    ids = box.box_ids(eye, 0.7, cam)
+    assert ids.shape == (48, 64) and ids.min() >= -1 and ids.max() < len(box.boxes.lo)
+    faces = box._shaded[:-1].reshape(-1, 6, 3)  # the six shaded colours of every box
+    shown = ids >= 0
+    assert shown.mean() > 0.9  # a camera inside a closed house sees walls, floor, ceiling
+    matches = (faces[ids[shown]] == rgb[shown][:, None, :]).all(-1).any(-1)
+    assert matches.all()
+    assert (rgb[~shown] == 0).all()
+    assert len(np.unique(ids[shown])) > 3
+
+
 def test_env_over_a_box_scene_passes_the_checker(house, tmp_path):
     from gymnasium.utils.env_checker import check_env
 

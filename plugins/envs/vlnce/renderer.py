@@ -265,6 +265,23 @@ class BoxRenderer:
 
     def render(self, eye: np.ndarray, heading: float, cam: CameraSpec) -> tuple[np.ndarray, np.ndarray]:
         H, W = cam.height, cam.width
+        keys = self._zbuffer(eye, heading, cam)
+        owner = keys & _FACE_MASK
+        zbuf = (keys & ~_FACE_MASK).view(np.float64)
+        # Gathering through the transposed column-major buffers yields row-major images; colours
+        # are gathered as packed 32-bit RGBA (a quarter of the index work), then viewed as RGB.
+        rgba = self._packed.take(owner.reshape(W, H).T).view(np.uint8).reshape(H, W, 4)
+        return rgba[..., :3], _normalise_depth(zbuf.reshape(W, H).T, cam)[..., None]
+
+    def box_ids(self, eye: np.ndarray, heading: float, cam: CameraSpec) -> np.ndarray:
+        """(H, W) index of the box each pixel of ``render`` shows, -1 where it shows none: a
+        semantic camera, since a box of a generated house belongs to one room and object."""
+        owner = (self._zbuffer(eye, heading, cam) & _FACE_MASK).reshape(cam.width, cam.height).T
+        return np.where(owner == len(self._shaded) - 1, -1, owner // 6)
+
+    def _zbuffer(self, eye: np.ndarray, heading: float, cam: CameraSpec) -> np.ndarray:
+        """(W * H,) column-major keys: the nearest depth per pixel with its face id in the low bits."""
+        H, W = cam.height, cam.width
         ys, inv_ys, xs = self._row_tables(cam)
         ex, ey, ez = (float(v) for v in eye)
         ch, sh = math.cos(heading), math.sin(heading)
@@ -351,12 +368,7 @@ class BoxRenderer:
             key = depth.view(np.int64) & ~_FACE_MASK
             key |= np.repeat(face, length)
             np.minimum.at(keys, pix, key)
-        owner = keys & _FACE_MASK
-        zbuf = (keys & ~_FACE_MASK).view(np.float64)
-        # Gathering through the transposed column-major buffers yields row-major images; colours
-        # are gathered as packed 32-bit RGBA (a quarter of the index work), then viewed as RGB.
-        rgba = self._packed.take(owner.reshape(W, H).T).view(np.uint8).reshape(H, W, 4)
-        return rgba[..., :3], _normalise_depth(zbuf.reshape(W, H).T, cam)[..., None]
+        return keys
 
     def _inv_slope(self, cam: CameraSpec) -> np.ndarray:
         """1 / slope of every pixel's row, column-major, for top and bottom face depths."""

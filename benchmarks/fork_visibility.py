@@ -1,0 +1,163 @@
+"""Where the routes from one start part, can the agent see the room its instruction goes to next?
+
+    python benchmarks/fork_visibility.py [--split val_unseen] [--episodes 150] [override ...]
+
+A start of the rooms benchmark has several goals (``goals_per_start``), so the expert's routes
+from it share a first stretch and then part. README, Agents, finds that the agent takes one
+habitual route per start: it does not choose at these partings by what the instruction says.
+This measures how much of that choice the frames could settle. The expert plays every episode
+of the split; a step is a *parting* when the agent stands on a shortest route to another goal of
+its start (within 0.5 m of detour) and the expert's next corner towards its own goal lies more
+than 45° away from the one towards that goal. At the first step of each parting the script asks
+the box renderer which box every pixel shows (``BoxRenderer.box_ids``: each box of a generated
+house belongs to one room) and reports whether the frame shows the room the expert's route
+enters next, and whether any frame of the episode so far did. Where neither did, only the
+instruction's words for the way (left, right, through the doorway...) can tell the routes apart.
+Overrides are ``vln run``'s (``env.train_houses=100`` ...).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import platform
+import sys
+from collections import defaultdict
+from pathlib import Path
+
+import numpy as np
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+
+DETOUR = 0.5  # metres a position may add to a route and still be on it
+APART = math.cos(math.radians(45))
+SAMPLE = 0.25  # metres between the route points whose rooms are looked up
+SHARES = np.array([1e-9, 0.01, 0.05])  # any pixel, 1 %, 5 % of the frame
+
+
+class Rooms:
+    """The rooms of a generated house (its box sidecar) and the room of each of its boxes."""
+
+    def __init__(self, scene_path: str) -> None:
+        from vln.plugins.envs.vlnce.renderer import sidecar_path
+
+        data = json.loads(sidecar_path(Path(scene_path)).read_text())
+        self.rects = [(r["min"], r["max"], int(r["id"])) for r in data["rooms"]]
+        self.of_box = np.array([int(b.get("room", -1)) for b in data["boxes"]])
+
+    def at(self, p: np.ndarray) -> int:
+        for lo, hi, room in self.rects:
+            if lo[0] <= p[0] <= hi[0] and lo[1] <= p[2] <= hi[1]:
+                return room
+        return -1
+
+    def shown(self, box_ids: np.ndarray) -> dict[int, float]:
+        """Room -> the share of the frame's pixels that show it."""
+        rooms, counts = np.unique(self.of_box[box_ids[box_ids >= 0]], return_counts=True)
+        return dict(zip(rooms.tolist(), (counts / box_ids.size).tolist(), strict=True))
+
+
+def next_room(grid, rooms: Rooms, pos: np.ndarray, goal: np.ndarray) -> int:
+    """The first room other than the current one along the shortest path (the goal's own room
+    once the agent is in it)."""
+    here = rooms.at(pos)
+    corners = grid.shortest_path(pos, goal)
+    for a, b in zip(corners[:-1], corners[1:], strict=False):
+        for t in np.arange(0.0, 1.0, SAMPLE / max(float(np.linalg.norm(b - a)), SAMPLE)):
+            room = rooms.at(a + t * (b - a))
+            if room not in (-1, here):
+                return room
+    return rooms.at(goal)
+
+
+def parting(env, others: list, start: np.ndarray) -> bool:
+    grid, pos = env.sim.grid, env.sim.state.position
+    own = env.follower.waypoint(env.goal)
+    if own is None:
+        return False
+    a = own - pos
+    walked = grid.geodesic_distance(start, pos)
+    for goal, follower, length in others:
+        if walked + grid.geodesic_distance(pos, goal) > length + DETOUR:
+            continue
+        corner = follower.waypoint(goal)
+        if corner is None:
+            continue
+        b = corner - pos
+        cos = (a[0] * b[0] + a[2] * b[2]) / (math.hypot(a[0], a[2]) * math.hypot(b[0], b[2]) + 1e-9)
+        if cos < APART:
+            return True
+    return False
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__,
+                                     formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--split", default="val_unseen")
+    parser.add_argument("--episodes", type=int, default=150)
+    parser.add_argument("overrides", nargs="*")
+    args = parser.parse_args()
+
+    from train import compose
+
+    from vln import plugin_manager
+    from vln.plugins.envs.vlnce.simulator import ShortestPathFollower
+    from vln.progress import progress
+
+    cfg = compose(args.overrides)
+    registry = plugin_manager.load()
+    benchmark = registry.get("envs", cfg.env.name).build(
+        cfg.env, seed=int(cfg.seed), data_dir=Path(str(cfg.data_dir)).expanduser())
+    env = benchmark.make_env(args.split)
+    goals: dict[tuple, list[tuple]] = defaultdict(list)
+    for ep in env.episodes:
+        key, goal = (ep.scene_id, tuple(ep.start_position)), tuple(ep.goal_position)
+        if goal not in goals[key]:
+            goals[key].append(goal)
+    count = min(args.episodes, len(env.episodes))
+    onsets = 0
+    in_view = np.zeros(len(SHARES))  # partings where the next room fills at least each share
+    seen = np.zeros(len(SHARES))
+    rooms: dict[str, Rooms] = {}
+    with progress(count, "expert episodes") as bar:
+        for _ in range(count):
+            obs, info = env.reset()
+            ep, sim = env.episode, env.sim
+            house = rooms.setdefault(sim.scene.spec.path, Rooms(sim.scene.spec.path))
+            start = np.asarray(ep.start_position, dtype=np.float64)
+            others = [(np.asarray(g), ShortestPathFollower(sim, env.settings.expert_goal_radius),
+                       sim.grid.geodesic_distance(start, np.asarray(g)))
+                      for g in goals[(ep.scene_id, tuple(ep.start_position))] if g != tuple(ep.goal_position)]
+            before: dict[int, float] = {}  # room -> the largest share of a frame it filled so far
+            was_parting = False
+            while True:
+                now = house.shown(sim.scene.renderer.box.box_ids(sim.eye, sim.state.heading,
+                                                                 sim.sensors.rgb_camera))
+                is_parting = parting(env, others, start)
+                if is_parting and not was_parting:
+                    target = next_room(sim.grid, house, sim.state.position, env.goal)
+                    onsets += 1
+                    share = now.get(target, 0.0)
+                    in_view += share >= SHARES
+                    seen += max(share, before.get(target, 0.0)) >= SHARES
+                was_parting = is_parting
+                for room, share in now.items():
+                    before[room] = max(share, before.get(room, 0.0))
+                obs, _, terminated, truncated, info = env.step(info["expert_action"])
+                if terminated or truncated:
+                    break
+            bar.advance()
+    env.close()
+    print(f"# {platform.machine()}, Python {platform.python_version()}; split {args.split}, "
+          f"{count} expert episodes, overrides {args.overrides or 'none'}")
+    print(f"partings: {onsets} ({onsets / count:.2f} per episode)")
+    print("| the next room fills at least | in view at the parting | in view then or earlier |")
+    print("|---|---:|---:|")
+    for share, now, ever in zip(SHARES, in_view / max(onsets, 1), seen / max(onsets, 1), strict=True):
+        label = "one pixel" if share == SHARES[0] else f"{share:.0%} of the frame"
+        print(f"| {label} | {now:.2f} | {ever:.2f} |")
+
+
+if __name__ == "__main__":
+    main()
