@@ -25,6 +25,7 @@ import platform
 import sys
 from collections import defaultdict
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -58,7 +59,7 @@ class Rooms:
         return dict(zip(rooms.tolist(), (counts / box_ids.size).tolist(), strict=True))
 
 
-def next_room(grid, rooms: Rooms, pos: np.ndarray, goal: np.ndarray) -> int:
+def next_room(grid: Any, rooms: Rooms, pos: np.ndarray, goal: np.ndarray) -> int:
     """The first room other than the current one along the shortest path (the goal's own room
     once the agent is in it)."""
     here = rooms.at(pos)
@@ -71,7 +72,9 @@ def next_room(grid, rooms: Rooms, pos: np.ndarray, goal: np.ndarray) -> int:
     return rooms.at(goal)
 
 
-def parting(env, others: list, start: np.ndarray) -> bool:
+def parting(env: Any, others: list[tuple[np.ndarray, Any, float]], start: np.ndarray) -> bool:
+    """Whether the agent stands on another goal's route (``others``: goal, its own follower, its
+    route length from the start) whose next corner lies more than 45° from the expert's."""
     grid, pos = env.sim.grid, env.sim.state.position
     own = env.follower.waypoint(env.goal)
     if own is None:
