@@ -19,7 +19,6 @@ Overrides are ``vln run``'s (``env.train_houses=100`` ...).
 from __future__ import annotations
 
 import argparse
-import json
 import math
 import platform
 import sys
@@ -37,39 +36,21 @@ SAMPLE = 0.25  # metres between the route points whose rooms are looked up
 SHARES = np.array([1e-9, 0.01, 0.05])  # any pixel, 1 %, 5 % of the frame
 
 
-class Rooms:
-    """The rooms of a generated house (its box sidecar) and the room of each of its boxes."""
-
-    def __init__(self, scene_path: str) -> None:
-        from vln.plugins.envs.vlnce.renderer import sidecar_path
-
-        data = json.loads(sidecar_path(Path(scene_path)).read_text())
-        self.rects = [(r["min"], r["max"], int(r["id"])) for r in data["rooms"]]
-        self.of_box = np.array([int(b.get("room", -1)) for b in data["boxes"]])
-
-    def at(self, p: np.ndarray) -> int:
-        for lo, hi, room in self.rects:
-            if lo[0] <= p[0] <= hi[0] and lo[1] <= p[2] <= hi[1]:
-                return room
-        return -1
-
-    def shown(self, box_ids: np.ndarray) -> dict[int, float]:
-        """Room -> the share of the frame's pixels that show it."""
-        rooms, counts = np.unique(self.of_box[box_ids[box_ids >= 0]], return_counts=True)
-        return dict(zip(rooms.tolist(), (counts / box_ids.size).tolist(), strict=True))
+def rooms_shown(box_room: np.ndarray, box_ids: np.ndarray) -> dict[int, float]:
+    """Room -> the share of the frame's pixels that show it (``box_room``: each box's room)."""
+    rooms, counts = np.unique(box_room[box_ids[box_ids >= 0]], return_counts=True)
+    return dict(zip(rooms.tolist(), (counts / box_ids.size).tolist(), strict=True))
 
 
-def next_room(grid: Any, rooms: Rooms, pos: np.ndarray, goal: np.ndarray) -> int:
+def next_room(grid: Any, house: Any, pos: np.ndarray, goal: np.ndarray) -> int:
     """The first room other than the current one along the shortest path (the goal's own room
     once the agent is in it)."""
-    here = rooms.at(pos)
+    from vln.plugins.envs.rooms.sampling import densify
+
     corners = grid.shortest_path(pos, goal)
-    for a, b in zip(corners[:-1], corners[1:], strict=False):
-        for t in np.arange(0.0, 1.0, SAMPLE / max(float(np.linalg.norm(b - a)), SAMPLE)):
-            room = rooms.at(a + t * (b - a))
-            if room not in (-1, here):
-                return room
-    return rooms.at(goal)
+    rooms = house.room_at(densify(corners, SAMPLE) if len(corners) > 1 else pos)
+    ahead = rooms[(rooms != rooms[0]) & (rooms >= 0)]
+    return int(ahead[0]) if len(ahead) else int(house.room_at(goal)[0])
 
 
 def parting(env: Any, others: list[tuple[np.ndarray, Any, float]], start: np.ndarray) -> bool:
@@ -102,17 +83,13 @@ def main() -> None:
     parser.add_argument("overrides", nargs="*")
     args = parser.parse_args()
 
-    from train import compose
+    from train import build_benchmark, compose
 
-    from vln import plugin_manager
+    from vln.plugins.envs.rooms.house import House, load_sidecar
     from vln.plugins.envs.vlnce.simulator import ShortestPathFollower
     from vln.progress import progress
 
-    cfg = compose(args.overrides)
-    registry = plugin_manager.load()
-    benchmark = registry.get("envs", cfg.env.name).build(
-        cfg.env, seed=int(cfg.seed), data_dir=Path(str(cfg.data_dir)).expanduser())
-    env = benchmark.make_env(args.split)
+    env = build_benchmark(compose(args.overrides)).make_env(args.split)
     goals: dict[tuple, list[tuple]] = defaultdict(list)
     for ep in env.episodes:
         key, goal = (ep.scene_id, tuple(ep.start_position)), tuple(ep.goal_position)
@@ -122,12 +99,15 @@ def main() -> None:
     onsets = 0
     in_view = np.zeros(len(SHARES))  # partings where the next room fills at least each share
     seen = np.zeros(len(SHARES))
-    rooms: dict[str, Rooms] = {}
+    houses: dict[str, tuple[House, np.ndarray]] = {}  # scene -> the house and each box's room
     with progress(count, "expert episodes") as bar:
         for _ in range(count):
-            obs, info = env.reset()
+            _, info = env.reset()
             ep, sim = env.episode, env.sim
-            house = rooms.setdefault(sim.scene.spec.path, Rooms(sim.scene.spec.path))
+            if sim.scene.spec.path not in houses:
+                house = House.from_sidecar(load_sidecar(Path(sim.scene.spec.path)))
+                houses[sim.scene.spec.path] = house, np.array([b.room for b in house.boxes])
+            house, box_room = houses[sim.scene.spec.path]
             start = np.asarray(ep.start_position, dtype=np.float64)
             others = [(np.asarray(g), ShortestPathFollower(sim, env.settings.expert_goal_radius),
                        sim.grid.geodesic_distance(start, np.asarray(g)))
@@ -135,8 +115,8 @@ def main() -> None:
             before: dict[int, float] = {}  # room -> the largest share of a frame it filled so far
             was_parting = False
             while True:
-                now = house.shown(sim.scene.renderer.box.box_ids(sim.eye, sim.state.heading,
-                                                                 sim.sensors.rgb_camera))
+                now = rooms_shown(box_room, sim.scene.renderer.box.box_ids(sim.eye, sim.state.heading,
+                                                                           sim.sensors.rgb_camera))
                 is_parting = parting(env, others, start)
                 if is_parting and not was_parting:
                     target = next_room(sim.grid, house, sim.state.position, env.goal)
@@ -147,7 +127,7 @@ def main() -> None:
                 was_parting = is_parting
                 for room, share in now.items():
                     before[room] = max(share, before.get(room, 0.0))
-                obs, _, terminated, truncated, info = env.step(info["expert_action"])
+                _, _, terminated, truncated, info = env.step(info["expert_action"])
                 if terminated or truncated:
                     break
             bar.advance()

@@ -47,14 +47,22 @@ def compose(overrides: list[str]) -> Any:
         return hydra_compose("config", overrides=overrides)
 
 
+def build_benchmark(cfg: Any) -> Any:
+    """The benchmark of a composed config, as ``vln run`` builds it (generated on first use)."""
+    from vln import plugin_manager
+
+    registry = plugin_manager.load()
+    return registry.get("envs", cfg.env.name).build(cfg.env, seed=int(cfg.seed),
+                                                    data_dir=Path(str(cfg.data_dir)).expanduser())
+
+
 def build(cfg: Any) -> tuple[Any, Any]:
     from omegaconf import OmegaConf
 
     from vln import plugin_manager
 
     registry = plugin_manager.load()
-    data_dir = Path(str(cfg.data_dir)).expanduser()
-    benchmark = registry.get("envs", cfg.env.name).build(cfg.env, seed=int(cfg.seed), data_dir=data_dir)
+    benchmark = build_benchmark(cfg)
     encoder = registry.get("instruction_encoders", cfg.encoder.name).build(
         cfg.encoder, benchmark=benchmark, cache_dir=Path(str(cfg.cache_dir)).expanduser())
     visual = registry.get("visual_encoders", cfg.visual.name).build(cfg.visual, benchmark=benchmark)

@@ -18,7 +18,7 @@ from vln.errors import UserError
 from vln.plugins.envs.rooms import RoomsConfig, generate, make_benchmark
 from vln.plugins.envs.rooms import dataset as dataset_module
 from vln.plugins.envs.rooms.dataset import GenerationSpec, dataset_dir, spec_from_config
-from vln.plugins.envs.rooms.house import House, Room
+from vln.plugins.envs.rooms.house import House, load_sidecar
 
 SPLITS = ("train", "val_seen", "val_unseen", "test")
 
@@ -34,9 +34,7 @@ def _gt(root: Path, split: str) -> dict:
 
 
 def _rooms_of(root: Path, scene_id: str) -> House:
-    side = json.loads((root / "scenes" / scene_id).with_suffix(".boxes.json").read_text())
-    rooms = [Room(r["id"], r["type"], tuple(r["min"]), tuple(r["max"])) for r in side["rooms"]]
-    return House(seed=0, height=side["height"], rooms=rooms, doors=[], objects=[])
+    return House.from_sidecar(load_sidecar(root / "scenes" / scene_id))
 
 
 def test_split_sizes_and_scene_sets(tiny_dataset):  # noqa: F811

@@ -9,7 +9,15 @@ import numpy as np
 import pytest
 
 from vln.errors import UserError
-from vln.plugins.envs.rooms.house import COLORS, FURNISHING, KINDS, HouseSpec, generate_house, load_sidecar
+from vln.plugins.envs.rooms.house import (
+    COLORS,
+    FURNISHING,
+    KINDS,
+    House,
+    HouseSpec,
+    generate_house,
+    load_sidecar,
+)
 
 
 def test_same_seed_same_files_and_different_seed_different_house(tmp_path):
@@ -95,6 +103,7 @@ def test_sidecar_matches_the_glb_and_the_sim_reads_both(tmp_path):
     # the sidecar's rooms and objects are the house's
     assert [r["type"] for r in side["rooms"]] == [r.type for r in house.rooms]
     assert [o["phrase"] for o in side["objects"]] == [o.phrase for o in house.objects]
+    assert House.from_sidecar(side) == house  # read back, it is the house that was generated
 
 
 def test_bad_sidecar_is_a_user_error(tmp_path):

@@ -197,6 +197,21 @@ class House:
             "objects": [{**asdict(o), "phrase": o.phrase} for o in self.objects],
         }
 
+    @classmethod
+    def from_sidecar(cls, side: dict[str, Any]) -> House:
+        """The house a sidecar describes (``load_sidecar``), so what reads a generated dataset can
+        ask its rooms and boxes what generation knew without regenerating it."""
+        return cls(
+            seed=int(side["seed"]),
+            height=float(side["height"]),
+            rooms=[Room(int(r["id"]), r["type"], tuple(r["min"]), tuple(r["max"])) for r in side["rooms"]],
+            doors=[Door(tuple(d["rooms"]), d["axis"], d["line"], d["lo"], d["hi"]) for d in side["doors"]],
+            objects=[Object(**{k: tuple(v) if isinstance(v, list) else v
+                                  for k, v in o.items() if k != "phrase"}) for o in side["objects"]],
+            boxes=[Box(tuple(b["min"]), tuple(b["max"]), tuple(b["color"]), b["kind"], b["room"], b["object"])
+                   for b in side["boxes"]],
+        )
+
     def to_scene(self) -> Any:
         import trimesh
 

@@ -148,7 +148,7 @@ def expert_actions(
     """
     state = sim.state
     turn = float(sim.turn)  # radians
-    dense = _densify(np.asarray(path, dtype=np.float64), 0.05)
+    dense = densify(np.asarray(path, dtype=np.float64), 0.05)
     arc = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(dense, axis=0), axis=1))])
     idx = 0
     actions: list[int] = []
@@ -177,7 +177,8 @@ def expert_actions(
     return actions, locations
 
 
-def _densify(path: np.ndarray, step: float) -> np.ndarray:
+def densify(path: np.ndarray, step: float) -> np.ndarray:
+    """Points every ``step`` metres (at most) along a polyline, its ends included."""
     seg = np.linalg.norm(np.diff(path, axis=0), axis=1)
     s = np.concatenate([[0.0], np.cumsum(seg)])
     n = max(1, int(math.ceil(s[-1] / step)))
