@@ -285,7 +285,8 @@ def build_policy(kind: str = "cma", *, vision: str = "", aux: dict | None = None
     from vln.plugins.policies.seq2seq import factory as seq2seq_factory
 
     torch.manual_seed(seed)
-    sizes = {"hidden_size": 32, "instruction_hidden_size": 16, "visual_size": 16, **overrides}
+    sizes = {"hidden_size": 32, "instruction_hidden_size": 16, "visual_size": 16, "visual_dropout": 0.0,
+             **overrides}
     config, factory = {"cma": (CMAConfig, cma_factory), "seq2seq": (Seq2SeqConfig, seq2seq_factory)}[kind]
     cfg = OmegaConf.structured(config(**sizes))
     aux_cfg = OmegaConf.create({"tasks": aux or {}, "fusion": fusion})

@@ -82,6 +82,35 @@ def test_state_resets_where_not_done_is_false():
 
 
 @pytest.mark.parametrize("kind", ["cma", "seq2seq"])
+def test_visual_dropout_drops_the_same_channels_at_every_step_of_an_episode_and_only_in_training(kind):
+    rollout = _rollout(3)
+    policy = build_policy(kind, visual_dropout=0.5)
+    plain = build_policy(kind)  # the same weights (same seed), no dropout
+    torch.manual_seed(0)
+    policy.train()
+    features = policy._encode_visual(rollout.obs)
+    for m, (spatial, pooled) in features.items():
+        reference = plain._encode_visual(rollout.obs)[m]
+        live = reference[1].abs().sum(0) > 0  # (B, D): channels not zero anyway (ReLU)
+        dropped = (pooled.abs().sum(0) == 0) & live  # zero at every step of the episode
+        kept = live & ~dropped
+        assert dropped.any() and kept.any()
+        assert (dropped[0] != dropped[1]).any() or (dropped[1] != dropped[2]).any()  # a mask per episode
+        assert torch.allclose(pooled[:, kept], 2.0 * reference[1][:, kept])  # the rest scaled by 1 / (1 - p)
+        assert (spatial.abs().sum((0, 2)) == 0)[dropped].all()  # the cells lose the same channels
+    policy.eval()
+    with torch.no_grad():
+        evaluated, reference = policy._encode_visual(rollout.obs), plain._encode_visual(rollout.obs)
+        for m in evaluated:
+            assert all(torch.equal(a, b) for a, b in zip(evaluated[m], reference[m], strict=True))
+
+
+def test_visual_dropout_outside_its_range_is_a_one_line_error():
+    with pytest.raises(UserError, match="visual_dropout must be in"):
+        build_policy("cma", visual_dropout=1.0)
+
+
+@pytest.mark.parametrize("kind", ["cma", "seq2seq"])
 def test_fusion_step_equals_sequence_and_exposes_task_beliefs(kind):
     aux = {"cpca": {"loss_factor": 0.5}, "gid": {"loss_factor": 0.2}}
     rollout = _rollout(3)

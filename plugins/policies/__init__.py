@@ -24,6 +24,7 @@ class Seq2SeqConfig:
     progress_monitor: bool = False  # tanh(linear(belief)) regressed to the fraction travelled
     progress_monitor_alpha: float = 1.0
     ablate_instruction: bool = False  # zero the instruction (the "does language matter" control)
+    visual_dropout: float = 0.4  # environmental dropout of the visual features (README, Agents)
 
 
 @dataclass
@@ -35,6 +36,11 @@ class CMAConfig:
     progress_monitor: bool = False
     progress_monitor_alpha: float = 1.0
     ablate_instruction: bool = False
+    # Environmental dropout (Tan et al. 2019): while training, each episode loses the same share of
+    # visual feature channels at every step, so it looks like a house not seen before. VLN-CE's
+    # CMA has none (0.0, as the thesis rows set); on the embedded benchmark 0.4 gives val_unseen
+    # SR 0.236 against 0.184 over seeds 0-2 (README, Agents).
+    visual_dropout: float = 0.4
 
 
 @dataclass

@@ -30,7 +30,8 @@ class CMAPolicy(RecurrentPolicy):
     def __init__(self, cfg: Any, *, num_actions: int, instruction_encoder: nn.Module,
                  visual_encoder: nn.Module, aux_cfg: Any) -> None:
         super().__init__(num_actions=num_actions, instruction_encoder=instruction_encoder,
-                         visual_encoder=visual_encoder, ablate_instruction=cfg.ablate_instruction)
+                         visual_encoder=visual_encoder, ablate_instruction=cfg.ablate_instruction,
+                         visual_dropout=cfg.visual_dropout)
         hidden = self.hidden_size = int(cfg.hidden_size)
         half = hidden // 2
         vsize = int(cfg.visual_size)

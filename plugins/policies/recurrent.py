@@ -25,6 +25,7 @@ from typing import Any
 import torch
 from torch import Tensor, nn
 
+from vln.errors import UserError
 from vln.interfaces import PolicyOutput
 from vln.plugins.auxtasks.fusion import build_fusion
 
@@ -81,12 +82,15 @@ class RecurrentPolicy(nn.Module, ABC):
     hidden_size: int
 
     def __init__(self, *, num_actions: int, instruction_encoder: nn.Module, visual_encoder: nn.Module,
-                 ablate_instruction: bool) -> None:
+                 ablate_instruction: bool, visual_dropout: float = 0.0) -> None:
         super().__init__()
         self.num_actions = int(num_actions)
         self.instruction_encoder = instruction_encoder
         self.visual_encoder = visual_encoder
         self.ablate_instruction = bool(ablate_instruction)
+        if not 0.0 <= visual_dropout < 1.0:
+            raise UserError(f"policy.visual_dropout must be in [0, 1), got {visual_dropout}")
+        self.visual_dropout = float(visual_dropout)
         self.modalities: tuple[str, ...] = tuple(sorted(visual_encoder.output_sizes))
         self.fusion: nn.Module | None = None
 
@@ -130,8 +134,9 @@ class RecurrentPolicy(nn.Module, ABC):
         steps, batch = next(iter(obs.values())).shape[:2]
         if valid is None or bool(valid.all()):
             out = self._encoder_outputs({k: v.flatten(0, 1) for k, v in obs.items()})
-            return {m: (out[m][0].unflatten(0, (steps, batch)), out[m][1].unflatten(0, (steps, batch)))
-                    for m in self.modalities}
+            result = {m: (out[m][0].unflatten(0, (steps, batch)), out[m][1].unflatten(0, (steps, batch)))
+                      for m in self.modalities}
+            return self._environmental_dropout(result)
         out = self._encoder_outputs({k: v[valid] for k, v in obs.items()})
         result = {}
         for m in self.modalities:
@@ -141,7 +146,25 @@ class RecurrentPolicy(nn.Module, ABC):
             full_spatial[valid] = spatial
             full_pooled[valid] = pooled
             result[m] = (full_spatial, full_pooled)
-        return result
+        return self._environmental_dropout(result)
+
+    def _environmental_dropout(self, visual: dict[str, tuple[Tensor, Tensor]]
+                               ) -> dict[str, tuple[Tensor, Tensor]]:
+        """While training, drop the same feature channels at every step of an episode.
+
+        Dropout drawn afresh per step is noise the recurrent state averages away; one mask per
+        episode (R2R-EnvDrop's "environmental dropout") makes the episode's views look like
+        another house, so imitating the route from how this house looks pays less, and reading
+        the instruction more. A sequence-mode call holds whole episodes, so its mask is per episode.
+        """
+        p = self.visual_dropout
+        if not self.training or p == 0.0:
+            return visual
+        out = {}
+        for m, (spatial, pooled) in visual.items():
+            keep = torch.bernoulli(pooled.new_full((1, *pooled.shape[1:]), 1.0 - p)) / (1.0 - p)
+            out[m] = (spatial * keep.unsqueeze(-2), pooled * keep)
+        return out
 
     @torch.no_grad()
     def cache_visual(self, obs: dict[str, Tensor], chunk: int = 256) -> dict[str, Tensor]:

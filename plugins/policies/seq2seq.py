@@ -24,7 +24,8 @@ class Seq2SeqPolicy(RecurrentPolicy):
     def __init__(self, cfg: Any, *, num_actions: int, instruction_encoder: nn.Module,
                  visual_encoder: nn.Module, aux_cfg: Any) -> None:
         super().__init__(num_actions=num_actions, instruction_encoder=instruction_encoder,
-                         visual_encoder=visual_encoder, ablate_instruction=cfg.ablate_instruction)
+                         visual_encoder=visual_encoder, ablate_instruction=cfg.ablate_instruction,
+                         visual_dropout=cfg.visual_dropout)
         self.hidden_size = int(cfg.hidden_size)
         self.instruction_rnn = nn.LSTM(instruction_encoder.output_size, int(cfg.instruction_hidden_size),
                                        batch_first=True)

@@ -17,6 +17,7 @@ policy:
   hidden_size: ${profile.cma.hidden_size}
   instruction_hidden_size: ${profile.cma.instruction_hidden_size}
   visual_size: ${profile.cma.visual_size}
+  visual_dropout: ${profile.cma.visual_dropout}
 trainer:
   num_episodes: ${profile.trainer.num_episodes}
   epochs: ${profile.trainer.epochs}

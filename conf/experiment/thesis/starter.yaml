@@ -20,3 +20,4 @@ policy:
   hidden_size: ${profile.cma.hidden_size}
   instruction_hidden_size: ${profile.cma.instruction_hidden_size}
   visual_size: ${profile.cma.visual_size}
+  visual_dropout: ${profile.cma.visual_dropout}
