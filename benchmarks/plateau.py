@@ -34,6 +34,7 @@ VARIANTS: dict[str, tuple[str, dict[str, Any], dict[str, Any]]] = {
     "batch_size=1": ("cma", {}, {"batch_size": 1}),
     "prev_action_size=1": ("cma", {"prev_action_size": 1}, {}),
     "hidden_size=64": ("cma", {"hidden_size": 64}, {}),
+    "frozen_vision": ("cma", {"vision": "all"}, {}),  # the visual encoder stays at its random init
 }
 __doc__ += "".join(f"\n    {name}" for name in VARIANTS)
 READS = 0.05

@@ -127,7 +127,7 @@ def test_a_killed_run_resumes_to_the_uninterrupted_result(tmp_path, kill_step):
     benchmark = TinyNav(train=24, val=8)
 
     def run(run_dir, logger, resume, seed=0):
-        policy = build_policy("cma", seed=seed)
+        policy = build_policy("cma", seed=seed, visual_dropout=0.3)  # its masks come from the RNG too
         aux = {"noisy": NoisyAux(policy.belief_size)}
         torch.manual_seed(123)  # what seed_everything does before fit in vln.experiment
         ctx = make_ctx(run_dir, policy, benchmark, resume=resume, aux_tasks=aux, logger=logger)
@@ -152,7 +152,7 @@ def test_a_preempted_run_checkpoints_mid_epoch_and_resumes_exactly(tmp_path, mon
     def run(run_dir, resume, stop_at=0, seed=0):
         updates = []
         monkeypatch.setattr(preemption, "requested", lambda: (updates.append(1), len(updates) == stop_at)[1])
-        policy = build_policy("seq2seq", seed=seed)
+        policy = build_policy("seq2seq", seed=seed, visual_dropout=0.3)
         aux = {"noisy": NoisyAux(policy.belief_size)}
         torch.manual_seed(123)
         _dagger().fit(make_ctx(run_dir, policy, benchmark, resume=resume, aux_tasks=aux))

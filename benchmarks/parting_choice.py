@@ -1,0 +1,125 @@
+"""Does a trained agent turn the way its instruction says where its start's routes fork?
+
+    python benchmarks/parting_choice.py CHECKPOINT [--split val_unseen] [--episodes 150] [override ...]
+
+``goal_choice.py`` reads the answer off whole evaluation episodes, where one early wrong turn
+hides every later decision and 150 episodes leave ±0.07 on SR. This asks the policy at the steps
+that decide. The expert plays each episode of the split; a *fork* is the first step, on the
+shortest route to another goal of the same start (within ``fork_visibility.DETOUR``), where
+that goal's expert would act otherwise. Up to there both routes show the same frames. The
+policy, teacher-forced along the expert's path, is scored at each fork: with the episode's own
+instruction (does it take its expert's action?) and with the other goal's instruction (does it
+take that goal's action, or still the own one?). An agent that goes by what it sees takes the
+same action with both instructions, so the own-action share barely changes between them; the
+drop between the first and the last figure is how much the words decide. Overrides are those the
+checkpoint's run was started with (``env.train_houses=100`` ...).
+"""
+
+from __future__ import annotations
+
+import argparse
+import platform
+import sys
+from collections import defaultdict
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+
+
+def on_route(env: Any, goal: np.ndarray, length: float, start: np.ndarray) -> bool:
+    """Whether the agent stands on a shortest route from ``start`` to ``goal`` (``length`` long)."""
+    from fork_visibility import DETOUR
+
+    grid, pos = env.sim.grid, env.sim.state.position
+    return grid.geodesic_distance(start, pos) + grid.geodesic_distance(pos, goal) <= length + DETOUR
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__,
+                                     formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("checkpoint")
+    parser.add_argument("--split", default="val_unseen")
+    parser.add_argument("--episodes", type=int, default=150)
+    parser.add_argument("overrides", nargs="*")
+    args = parser.parse_intermixed_args()
+
+    import torch
+    from train import build, compose
+
+    from vln.checkpoints import load_checkpoint
+    from vln.plugins.envs.vlnce.simulator import ShortestPathFollower
+    from vln.progress import progress
+
+    torch.set_num_threads(1)
+    benchmark, policy = build(compose(args.overrides))
+    policy.load_state_dict(load_checkpoint(args.checkpoint)["policy"])
+    policy.eval()
+    env = benchmark.make_env(args.split)
+    by_goal: dict[tuple, dict[tuple, list[str]]] = defaultdict(lambda: defaultdict(list))
+    for ep in env.episodes:
+        by_goal[(ep.scene_id, tuple(ep.start_position))][tuple(ep.goal_position)].append(
+            ep.instruction)
+    count = min(args.episodes, len(env.episodes))
+    hits = {"own": 0, "other": 0, "habit": 0}
+    n, step_hits, steps = 0, 0, 0
+    with progress(count, "expert episodes") as bar, torch.no_grad():
+        for _ in range(count):
+            obs, info = env.reset()
+            ep, sim = env.episode, env.sim
+            start = np.asarray(ep.start_position, dtype=np.float64)
+            goals = by_goal[(ep.scene_id, tuple(ep.start_position))]
+            others = [(np.asarray(g), ShortestPathFollower(sim, env.settings.expert_goal_radius),
+                       sim.grid.geodesic_distance(start, np.asarray(g)))
+                      for g in goals if g != tuple(ep.goal_position)]
+            frames: dict[str, list[np.ndarray]] = defaultdict(list)
+            actions: list[int] = []
+            forks: dict[int, tuple[int, int]] = {}  # other goal -> (step, its expert's action there)
+            while True:
+                for m in policy.modalities:
+                    frames[m].append(obs[m])
+                actions.append(int(info["expert_action"]))
+                for i, (goal, follower, length) in enumerate(others):
+                    if i not in forks and on_route(env, goal, length, start):
+                        theirs = follower.next_action(goal)
+                        if theirs != actions[-1]:
+                            forks[i] = (len(actions) - 1, theirs)
+                obs, _, terminated, truncated, info = env.step(actions[-1])
+                if terminated or truncated:
+                    break
+            seq = {m: torch.as_tensor(np.stack(v))[:, None] for m, v in frames.items()}
+            expert = torch.tensor(actions)
+            prev = torch.zeros(len(actions), 1, dtype=torch.long)
+            prev[1:, 0] = expert[:-1]
+            not_done = torch.ones(len(actions), 1, dtype=torch.bool)
+            not_done[0] = False
+
+            def choices(text: str, seq: dict = seq, prev: torch.Tensor = prev,
+                        not_done: torch.Tensor = not_done) -> torch.Tensor:
+                out = policy.sequence(seq, policy.encode_instruction([text]), prev, not_done)
+                return out.logits[:, 0].argmax(-1)
+
+            own = choices(ep.instruction)
+            step_hits += int((own == expert).sum())
+            steps += len(actions)
+            for i, (t, theirs) in forks.items():
+                other = choices(goals[tuple(others[i][0])][0])
+                n += 1
+                hits["own"] += int(own[t] == expert[t])
+                hits["other"] += int(other[t] == theirs)
+                hits["habit"] += int(other[t] == expert[t])
+            bar.advance()
+    env.close()
+    print(f"# {platform.machine()}, Python {platform.python_version()}; {args.checkpoint}; "
+          f"split {args.split}, {count} expert episodes, overrides {args.overrides or 'none'}")
+    print(f"all steps: the expert's action {step_hits / steps:.3f} ({steps} steps)")
+    share = {k: v / max(n, 1) for k, v in hits.items()}
+    print(f"forks ({n}, the first step on another goal's route where its expert acts otherwise): "
+          f"with the own instruction the own expert's action {share['own']:.3f}; with the other goal's "
+          f"instruction its expert's action {share['other']:.3f}, the own one's {share['habit']:.3f}")
+
+
+if __name__ == "__main__":
+    main()
