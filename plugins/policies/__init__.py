@@ -24,7 +24,9 @@ class Seq2SeqConfig:
     progress_monitor: bool = False  # tanh(linear(belief)) regressed to the fraction travelled
     progress_monitor_alpha: float = 1.0
     ablate_instruction: bool = False  # zero the instruction (the "does language matter" control)
-    visual_dropout: float = 0.4  # environmental dropout of the visual features (README, Agents)
+    # Environmental dropout as CMA's (below). Off: Seq2Seq sees only the pooled visual vector, and
+    # losing 0.4 of it took val_unseen SR from 0.153 to 0.107 (seed 0; README, Agents).
+    visual_dropout: float = 0.0
 
 
 @dataclass
