@@ -40,8 +40,9 @@ class CMAConfig:
     ablate_instruction: bool = False
     # Environmental dropout (Tan et al. 2019): while training, each episode loses the same share of
     # visual feature channels at every step, so it looks like a house not seen before. VLN-CE's
-    # CMA has none (0.0, as the thesis rows set); on the embedded benchmark 0.4 gives val_unseen
-    # SR 0.236 against 0.184 over seeds 0-2 (README, Agents).
+    # CMA has none (0.0, as the thesis rows set). On the embedded benchmark 0.4 took the
+    # blanked-instruction agent from SR 0.14 to 0.08 and the full one from 0.182 to 0.200 (mean of
+    # seeds 0-3; README, Agents).
     visual_dropout: float = 0.4
 
 

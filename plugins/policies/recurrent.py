@@ -153,9 +153,9 @@ class RecurrentPolicy(nn.Module, ABC):
         """While training, drop the same feature channels at every step of an episode.
 
         Dropout drawn afresh per step is noise the recurrent state averages away; one mask per
-        episode (R2R-EnvDrop's "environmental dropout") makes the episode's views look like
-        another house, so imitating the route from how this house looks pays less, and reading
-        the instruction more. A sequence-mode call holds whole episodes, so its mask is per episode.
+        episode (R2R-EnvDrop's "environmental dropout") makes the episode's views look like another
+        house's, so a route learnt from every detail of how one house looks carries less. A
+        sequence-mode call holds whole episodes, so its mask is per episode.
         """
         p = self.visual_dropout
         if not self.training or p == 0.0:
