@@ -40,9 +40,8 @@ class CMAConfig:
     ablate_instruction: bool = False
     # Environmental dropout (Tan et al. 2019): while training, each episode loses the same share of
     # visual feature channels at every step, so it looks like a house not seen before. VLN-CE's
-    # CMA has none (0.0, as the thesis rows set). On the embedded benchmark 0.4 took the
-    # blanked-instruction agent from SR 0.14 to 0.08 and the full one from 0.182 to 0.200 (mean of
-    # seeds 0-3; README, Agents).
+    # CMA has none (0.0, as the thesis rows set). On the embedded benchmark 0.4 gave val_unseen
+    # SR 0.200 against 0.182 and nDTW 0.492 against 0.476 (means of seeds 0-3; README, Agents).
     visual_dropout: float = 0.4
 
 
