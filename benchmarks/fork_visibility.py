@@ -53,17 +53,44 @@ def next_room(grid: Any, house: Any, pos: np.ndarray, goal: np.ndarray) -> int:
     return int(ahead[0]) if len(ahead) else int(house.room_at(goal)[0])
 
 
-def parting(env: Any, others: list[tuple[np.ndarray, Any, float]], start: np.ndarray) -> bool:
-    """Whether the agent stands on another goal's route (``others``: goal, its own follower, its
-    route length from the start) whose next corner lies more than 45° from the expert's."""
+Other = tuple[np.ndarray, Any, float]  # another goal of the start, an expert of its own, its route length
+
+
+def goals_by_start(episodes: Any) -> dict[tuple, dict[tuple, list[str]]]:
+    """(scene, start) -> each goal of that start, in episode order -> its episodes' instructions."""
+    goals: dict[tuple, dict[tuple, list[str]]] = defaultdict(lambda: defaultdict(list))
+    for ep in episodes:
+        goals[(ep.scene_id, tuple(ep.start_position))][tuple(ep.goal_position)].append(ep.instruction)
+    return goals
+
+
+def other_goals(env: Any, goals: dict[tuple, dict[tuple, list[str]]]) -> list[Other]:
+    """The other goals of the start of the episode ``env`` has just reset to."""
+    from vln.plugins.envs.vlnce.simulator import ShortestPathFollower
+
+    ep, sim = env.episode, env.sim
+    start = np.asarray(ep.start_position, dtype=np.float64)
+    return [(np.asarray(g), ShortestPathFollower(sim, env.settings.expert_goal_radius),
+             sim.grid.geodesic_distance(start, np.asarray(g)))
+            for g in goals[(ep.scene_id, tuple(ep.start_position))] if g != tuple(ep.goal_position)]
+
+
+def on_route(env: Any, start: np.ndarray, goal: np.ndarray, length: float) -> bool:
+    """Whether the agent stands on a shortest route from ``start`` to ``goal`` (``length`` long)."""
     grid, pos = env.sim.grid, env.sim.state.position
+    return grid.geodesic_distance(start, pos) + grid.geodesic_distance(pos, goal) <= length + DETOUR
+
+
+def parting(env: Any, others: list[Other], start: np.ndarray) -> bool:
+    """Whether the agent stands on another goal's route whose next corner lies more than 45° from
+    the expert's."""
+    pos = env.sim.state.position
     own = env.follower.waypoint(env.goal)
     if own is None:
         return False
     a = own - pos
-    walked = grid.geodesic_distance(start, pos)
     for goal, follower, length in others:
-        if walked + grid.geodesic_distance(pos, goal) > length + DETOUR:
+        if not on_route(env, start, goal, length):
             continue
         corner = follower.waypoint(goal)
         if corner is None:
@@ -86,15 +113,10 @@ def main() -> None:
     from train import build_benchmark, compose
 
     from vln.plugins.envs.rooms.house import House, load_sidecar
-    from vln.plugins.envs.vlnce.simulator import ShortestPathFollower
     from vln.progress import progress
 
     env = build_benchmark(compose(args.overrides)).make_env(args.split)
-    goals: dict[tuple, list[tuple]] = defaultdict(list)
-    for ep in env.episodes:
-        key, goal = (ep.scene_id, tuple(ep.start_position)), tuple(ep.goal_position)
-        if goal not in goals[key]:
-            goals[key].append(goal)
+    goals = goals_by_start(env.episodes)
     count = min(args.episodes, len(env.episodes))
     onsets = 0
     in_view = np.zeros(len(SHARES))  # partings where the next room fills at least each share
@@ -109,9 +131,7 @@ def main() -> None:
                 houses[sim.scene.spec.path] = house, np.array([b.room for b in house.boxes])
             house, box_room = houses[sim.scene.spec.path]
             start = np.asarray(ep.start_position, dtype=np.float64)
-            others = [(np.asarray(g), ShortestPathFollower(sim, env.settings.expert_goal_radius),
-                       sim.grid.geodesic_distance(start, np.asarray(g)))
-                      for g in goals[(ep.scene_id, tuple(ep.start_position))] if g != tuple(ep.goal_position)]
+            others = other_goals(env, goals)
             before: dict[int, float] = {}  # room -> the largest share of a frame it filled so far
             was_parting = False
             while True:

@@ -29,12 +29,16 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
 
-def on_route(env: Any, goal: np.ndarray, length: float, start: np.ndarray) -> bool:
-    """Whether the agent stands on a shortest route from ``start`` to ``goal`` (``length`` long)."""
-    from fork_visibility import DETOUR
+def greedy_actions(policy: Any, obs: dict[str, Any], expert: Any, text: str) -> Any:
+    """The policy's argmax at every step of one expert episode (``obs`` (T, 1, ...), ``expert``
+    (T,) its actions), teacher-forced, reading ``text``."""
+    import torch
 
-    grid, pos = env.sim.grid, env.sim.state.position
-    return grid.geodesic_distance(start, pos) + grid.geodesic_distance(pos, goal) <= length + DETOUR
+    prev = torch.zeros(len(expert), 1, dtype=torch.long)
+    prev[1:, 0] = expert[:-1]
+    not_done = torch.ones(len(expert), 1, dtype=torch.bool)
+    not_done[0] = False
+    return policy.sequence(obs, policy.encode_instruction([text]), prev, not_done).logits[:, 0].argmax(-1)
 
 
 def main() -> None:
@@ -47,10 +51,10 @@ def main() -> None:
     args = parser.parse_intermixed_args()
 
     import torch
+    from fork_visibility import goals_by_start, on_route, other_goals
     from train import build, compose
 
     from vln.checkpoints import load_checkpoint
-    from vln.plugins.envs.vlnce.simulator import ShortestPathFollower
     from vln.progress import progress
 
     torch.set_num_threads(1)
@@ -58,22 +62,17 @@ def main() -> None:
     policy.load_state_dict(load_checkpoint(args.checkpoint)["policy"])
     policy.eval()
     env = benchmark.make_env(args.split)
-    by_goal: dict[tuple, dict[tuple, list[str]]] = defaultdict(lambda: defaultdict(list))
-    for ep in env.episodes:
-        by_goal[(ep.scene_id, tuple(ep.start_position))][tuple(ep.goal_position)].append(
-            ep.instruction)
+    goals = goals_by_start(env.episodes)
     count = min(args.episodes, len(env.episodes))
     hits = {"own": 0, "other": 0, "habit": 0}
     n, step_hits, steps = 0, 0, 0
     with progress(count, "expert episodes") as bar, torch.no_grad():
         for _ in range(count):
             obs, info = env.reset()
-            ep, sim = env.episode, env.sim
+            ep = env.episode
             start = np.asarray(ep.start_position, dtype=np.float64)
-            goals = by_goal[(ep.scene_id, tuple(ep.start_position))]
-            others = [(np.asarray(g), ShortestPathFollower(sim, env.settings.expert_goal_radius),
-                       sim.grid.geodesic_distance(start, np.asarray(g)))
-                      for g in goals if g != tuple(ep.goal_position)]
+            texts = goals[(ep.scene_id, tuple(ep.start_position))]
+            others = other_goals(env, goals)
             frames: dict[str, list[np.ndarray]] = defaultdict(list)
             actions: list[int] = []
             forks: dict[int, tuple[int, int]] = {}  # other goal -> (step, its expert's action there)
@@ -82,7 +81,7 @@ def main() -> None:
                     frames[m].append(obs[m])
                 actions.append(int(info["expert_action"]))
                 for i, (goal, follower, length) in enumerate(others):
-                    if i not in forks and on_route(env, goal, length, start):
+                    if i not in forks and on_route(env, start, goal, length):
                         theirs = follower.next_action(goal)
                         if theirs != actions[-1]:
                             forks[i] = (len(actions) - 1, theirs)
@@ -91,21 +90,11 @@ def main() -> None:
                     break
             seq = {m: torch.as_tensor(np.stack(v))[:, None] for m, v in frames.items()}
             expert = torch.tensor(actions)
-            prev = torch.zeros(len(actions), 1, dtype=torch.long)
-            prev[1:, 0] = expert[:-1]
-            not_done = torch.ones(len(actions), 1, dtype=torch.bool)
-            not_done[0] = False
-
-            def choices(text: str, seq: dict = seq, prev: torch.Tensor = prev,
-                        not_done: torch.Tensor = not_done) -> torch.Tensor:
-                out = policy.sequence(seq, policy.encode_instruction([text]), prev, not_done)
-                return out.logits[:, 0].argmax(-1)
-
-            own = choices(ep.instruction)
+            own = greedy_actions(policy, seq, expert, ep.instruction)
             step_hits += int((own == expert).sum())
             steps += len(actions)
             for i, (t, theirs) in forks.items():
-                other = choices(goals[tuple(others[i][0])][0])
+                other = greedy_actions(policy, seq, expert, texts[tuple(others[i][0])][0])
                 n += 1
                 hits["own"] += int(own[t] == expert[t])
                 hits["other"] += int(other[t] == theirs)

@@ -136,16 +136,16 @@ class RecurrentPolicy(nn.Module, ABC):
             out = self._encoder_outputs({k: v.flatten(0, 1) for k, v in obs.items()})
             result = {m: (out[m][0].unflatten(0, (steps, batch)), out[m][1].unflatten(0, (steps, batch)))
                       for m in self.modalities}
-            return self._environmental_dropout(result)
-        out = self._encoder_outputs({k: v[valid] for k, v in obs.items()})
-        result = {}
-        for m in self.modalities:
-            spatial, pooled = out[m]
-            full_spatial = spatial.new_zeros(steps, batch, *spatial.shape[1:])
-            full_pooled = pooled.new_zeros(steps, batch, *pooled.shape[1:])
-            full_spatial[valid] = spatial
-            full_pooled[valid] = pooled
-            result[m] = (full_spatial, full_pooled)
+        else:
+            out = self._encoder_outputs({k: v[valid] for k, v in obs.items()})
+            result = {}
+            for m in self.modalities:
+                spatial, pooled = out[m]
+                full_spatial = spatial.new_zeros(steps, batch, *spatial.shape[1:])
+                full_pooled = pooled.new_zeros(steps, batch, *pooled.shape[1:])
+                full_spatial[valid] = spatial
+                full_pooled[valid] = pooled
+                result[m] = (full_spatial, full_pooled)
         return self._environmental_dropout(result)
 
     def _environmental_dropout(self, visual: dict[str, tuple[Tensor, Tensor]]
