@@ -1,6 +1,7 @@
 """The example third-party package, installed for real into a venv, is found and runs."""
 
 import json
+import site
 import subprocess
 import sys
 import venv
@@ -14,10 +15,20 @@ EXAMPLE = ROOT / "examples" / "vln-bow-encoder"
 
 @pytest.fixture(scope="module")
 def plugin_python(tmp_path_factory):
-    """A venv that sees this environment's packages (vln included) plus the installed example."""
+    """A venv that sees this environment's packages (vln, setuptools) plus the installed example.
+
+    A venv made from inside a venv is based on the interpreter under both, so
+    ``system_site_packages`` would show that interpreter's packages, not this environment's: its
+    site dirs are added by a ``.pth`` file instead (``addsitedir`` also runs their editable-install
+    hooks, which is how vln itself is found).
+    """
     env_dir = tmp_path_factory.mktemp("venv")
-    venv.create(env_dir, system_site_packages=True, with_pip=False)
+    venv.create(env_dir, with_pip=False)
     python = env_dir / "bin" / "python"
+    purelib = subprocess.run([str(python), "-c", "import sysconfig; print(sysconfig.get_paths()['purelib'])"],
+                             check=True, capture_output=True, text=True).stdout.strip()
+    Path(purelib, "outer_environment.pth").write_text(
+        "".join(f"import site; site.addsitedir({d!r})\n" for d in site.getsitepackages()))
     subprocess.run([sys.executable, "-m", "pip", "--python", str(python), "install", "--no-deps",
                     "--no-build-isolation", "-q", str(EXAMPLE)], check=True, capture_output=True)
     return python
