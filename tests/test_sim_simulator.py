@@ -6,7 +6,7 @@ import math
 
 import numpy as np
 import pytest
-from hypothesis import given, settings
+from hypothesis import example, given, settings
 from hypothesis import strategies as st
 from sim_helpers import box_house, simple_room_path
 
@@ -93,6 +93,7 @@ def test_agent_never_ends_a_step_in_an_obstacle(house, room, actions, seed, slid
 
 @settings(max_examples=12, deadline=None)
 @given(seed=st.integers(0, 10_000), sliding=st.booleans())
+@example(seed=4649, sliding=False)  # no sliding, both headings at a jamb blocked: it turned to and fro
 def test_expert_reaches_the_goal(house, seed, sliding):
     grid = house.navgrid
     rng = np.random.default_rng(seed)

@@ -225,7 +225,10 @@ class ShortestPathFollower:
     forward step that collides counts only if it still brings the agent closer to the goal
     (geodesic): sliding along a wall does, walking into one does not (then it turns towards the
     waypoint), and a step that slides into the wall past a corner a few centimetres ahead cannot
-    trap it turning back and forth between two blocked headings.
+    trap it turning back and forth between two blocked headings. Without sliding two neighbouring
+    headings around the waypoint's bearing can both be blocked (a doorway's jamb a few centimetres
+    ahead): turning back from the second to the first would repeat for ever, so there it turns on,
+    the same way, to the nearest heading whose step makes progress, and walks.
     """
 
     def __init__(self, sim: Simulator, goal_radius: float = 0.5, forward_tolerance: float = 1.0) -> None:
@@ -234,6 +237,8 @@ class ShortestPathFollower:
         self.forward_tolerance = forward_tolerance
         self._waypoint: np.ndarray | None = None
         self._goal: np.ndarray | None = None
+        self._blocked: tuple[np.ndarray, int] | None = None  # where a blocked step made it turn, and how
+        self._escape: tuple[np.ndarray, int] | None = None  # where it turns on to an open heading, and how
 
     def waypoint(self, goal: np.ndarray) -> np.ndarray | None:
         """The corner to steer at. The last one is reused while it is still visible, not yet
@@ -267,11 +272,34 @@ class ShortestPathFollower:
         if math.hypot(d[0], d[2]) < _EPS:
             return MOVE_FORWARD
         alpha = wrap_angle(math.atan2(-d[0], -d[2]) - s.heading)
-        if abs(alpha) <= self.forward_tolerance * sim.turn + _EPS:
+        turn = TURN_LEFT if alpha > 0 else TURN_RIGHT
+        if self._escape is not None and not np.array_equal(self._escape[0], s.position):
+            self._escape = None
+        if abs(alpha) <= self.forward_tolerance * sim.turn + _EPS or self._escape is not None:
             end, collided = sim.move(s.position, s.heading)
             if not collided or grid.geodesic_distance(end, goal) < here - _MIN_PROGRESS:
+                self._blocked = self._escape = None
                 return MOVE_FORWARD
-        return TURN_LEFT if alpha > 0 else TURN_RIGHT
+            if self._escape is not None:
+                return self._escape[1]
+            back = self._blocked is not None and np.array_equal(self._blocked[0], s.position) \
+                and self._blocked[1] != turn
+            if back and self._opens(goal, here, self._blocked[1]):
+                self._escape = (s.position.copy(), self._blocked[1])
+                return self._blocked[1]
+            self._blocked = (s.position.copy(), turn)
+        return turn
+
+    def _opens(self, goal: np.ndarray, here: float, turn: int) -> bool:
+        """Whether turning on with ``turn`` reaches, within half a circle, a heading whose step
+        makes progress (so that the escape ends)."""
+        sim, s = self.sim, self.sim.state
+        sign = 1.0 if turn == TURN_LEFT else -1.0
+        for k in range(1, int(round(math.pi / sim.turn)) + 1):
+            end, _ = sim.move(s.position, wrap_angle(s.heading + sign * k * sim.turn))
+            if sim.grid.geodesic_distance(end, goal) < here - _MIN_PROGRESS:
+                return True
+        return False
 
 
 def expert_trajectory(sim: Simulator, goal: np.ndarray, goal_radius: float = 0.5,
