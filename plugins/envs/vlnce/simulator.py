@@ -277,7 +277,9 @@ class ShortestPathFollower:
             self._escape = None
         if abs(alpha) <= self.forward_tolerance * sim.turn + _EPS or self._escape is not None:
             end, collided = sim.move(s.position, s.heading)
-            if not collided or grid.geodesic_distance(end, goal) < here - _MIN_PROGRESS:
+            # escaping, only a step that makes progress will do (as ``_opens`` promised)
+            free = not collided and self._escape is None
+            if free or grid.geodesic_distance(end, goal) < here - _MIN_PROGRESS:
                 self._blocked = self._escape = None
                 return MOVE_FORWARD
             if self._escape is not None:
