@@ -237,8 +237,9 @@ class ShortestPathFollower:
         self.forward_tolerance = forward_tolerance
         self._waypoint: np.ndarray | None = None
         self._goal: np.ndarray | None = None
-        self._blocked: tuple[np.ndarray, int] | None = None  # where a blocked step made it turn, and how
-        self._escape: tuple[np.ndarray, int] | None = None  # where it turns on to an open heading, and how
+        # where a blocked step made it turn, which way, and whether it now turns on that way until
+        # a step makes progress (it only holds while the agent stands there)
+        self._blocked: tuple[np.ndarray, int, bool] | None = None
 
     def waypoint(self, goal: np.ndarray) -> np.ndarray | None:
         """The corner to steer at. The last one is reused while it is still visible, not yet
@@ -273,23 +274,21 @@ class ShortestPathFollower:
             return MOVE_FORWARD
         alpha = wrap_angle(math.atan2(-d[0], -d[2]) - s.heading)
         turn = TURN_LEFT if alpha > 0 else TURN_RIGHT
-        if self._escape is not None and not np.array_equal(self._escape[0], s.position):
-            self._escape = None
-        if abs(alpha) <= self.forward_tolerance * sim.turn + _EPS or self._escape is not None:
+        blocked = self._blocked
+        if blocked is not None and not np.array_equal(blocked[0], s.position):
+            blocked = None
+        escaping = blocked is not None and blocked[2]
+        if abs(alpha) <= self.forward_tolerance * sim.turn + _EPS or escaping:
             end, collided = sim.move(s.position, s.heading)
             # escaping, only a step that makes progress will do (as ``_opens`` promised)
-            free = not collided and self._escape is None
-            if free or grid.geodesic_distance(end, goal) < here - _MIN_PROGRESS:
-                self._blocked = self._escape = None
+            if (not collided and not escaping) or grid.geodesic_distance(end, goal) < here - _MIN_PROGRESS:
+                self._blocked = None
                 return MOVE_FORWARD
-            if self._escape is not None:
-                return self._escape[1]
-            back = self._blocked is not None and np.array_equal(self._blocked[0], s.position) \
-                and self._blocked[1] != turn
-            if back and self._opens(goal, here, self._blocked[1]):
-                self._escape = (s.position.copy(), self._blocked[1])
-                return self._blocked[1]
-            self._blocked = (s.position.copy(), turn)
+            back = blocked is not None and blocked[1] != turn
+            if escaping or (back and self._opens(goal, here, blocked[1])):
+                self._blocked = (blocked[0], blocked[1], True)
+                return blocked[1]
+            self._blocked = (s.position.copy(), turn, False)
         return turn
 
     def _opens(self, goal: np.ndarray, here: float, turn: int) -> bool:
