@@ -330,26 +330,31 @@ def shard(benchmark: Any) -> Any:
 
 
 def evaluate(evaluate_fn: Callable[..., tuple[dict[str, float], list[dict[str, Any]]]], policy: Any,
-             benchmark: Any, split: str, *, max_episodes: int | None = None, **kwargs: Any
-             ) -> tuple[dict[str, float], list[dict[str, Any]]]:
+             benchmark: Any, split: str, *, max_episodes: int | None = None, preemptible: bool = False,
+             **kwargs: Any) -> tuple[dict[str, float], list[dict[str, Any]]]:
     """``evaluate_fn`` over this rank's share of the split; every rank gets the merged result.
 
     The share of rank r is episodes ``r, r+world, ...`` below ``max_episodes``, so the union is
     exactly the episodes a single process evaluates; the merged records are in split order and the
     means are recomputed from them as ``vln.metrics.summarize`` does for one process.
+    ``preemptible``: a stop signal is heeded after an episode (``evaluate_fn``'s ``stop_checks``).
+    The check is collective and shares differ by one, so the ranks check after each of the first
+    ``total // world`` episodes, as many on every rank.
     """
-    if world() == 1:
-        return evaluate_fn(policy, benchmark, split, max_episodes=max_episodes, **kwargs)
-    from vln.metrics import summarize
-
     total = len(benchmark.episodes(split))
     if max_episodes is not None:
         total = min(total, int(max_episodes))
+    if world() == 1:
+        return evaluate_fn(policy, benchmark, split, max_episodes=max_episodes,
+                           stop_checks=total if preemptible else 0, **kwargs)
+    from vln.metrics import summarize
+
     quota = len(range(rank(), total, world()))
     records: list[dict[str, Any]] = []
     if quota:
         _, records = evaluate_fn(policy, Shard(benchmark, rank(), world(), equal=False), split,
-                                 max_episodes=quota, **kwargs)
+                                 max_episodes=quota, stop_checks=total // world() if preemptible else 0,
+                                 **kwargs)
     shares = gather_objects(records)
     merged: list[dict[str, Any]] = []
     for j in range(max(len(s) for s in shares)):

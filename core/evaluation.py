@@ -15,6 +15,7 @@ from typing import Any
 
 import torch
 
+from vln import preemption
 from vln.errors import UserError
 from vln.io import atomic_write_text
 from vln.metrics import summarize
@@ -23,11 +24,17 @@ from vln.rollout import make_vector_env, run_episodes
 
 
 def evaluate(policy: Any, benchmark: Any, split: str, *, num_envs: int = 1, deterministic: bool = True,
-             max_episodes: int | None = None, seed: int = 0) -> tuple[dict[str, float], list[dict[str, Any]]]:
+             max_episodes: int | None = None, seed: int = 0, stop_checks: int = 0
+             ) -> tuple[dict[str, float], list[dict[str, Any]]]:
     """Aggregate metrics (mean of each, ``vln.metrics.summarize``) and records in split order.
 
     Sampled decoding (``deterministic=False``) draws from a generator seeded with ``seed``, so it
     repeats too. Records: episode_id, instruction_id, metrics, path, steps.
+
+    After each of the first ``stop_checks`` episodes a stop signal ends the run
+    (``vln.preemption.check``). A trainer's selection pass leaves it at 0, since only the trainer
+    knows what to checkpoint; the run's final evaluation checks, so that a signal during its
+    minutes is heeded within one episode.
     """
     episodes = list(benchmark.episodes(split))
     total = len(episodes) if max_episodes is None else min(int(max_episodes), len(episodes))
@@ -40,7 +47,7 @@ def evaluate(policy: Any, benchmark: Any, split: str, *, num_envs: int = 1, dete
     was_training = policy.training
     policy.eval()
     envs = make_vector_env(benchmark, split, num_envs, seed=seed, shuffle=False)
-    successes = 0.0
+    successes, played = 0.0, 0
     try:
         with progress(total, f"eval {split}") as bar:
             for i, k, episode in run_episodes(policy, envs, quotas, deterministic=deterministic,
@@ -61,8 +68,11 @@ def evaluate(policy: Any, benchmark: Any, split: str, *, num_envs: int = 1, dete
                     "steps": episode.num_steps,
                 }
                 successes += float(info["metrics"].get("sr", 0.0))
+                played += 1
                 bar.advance()
-                bar.set(sr=successes / sum(r is not None for r in records))
+                bar.set(sr=successes / played)
+                if played <= stop_checks:
+                    preemption.check(None)
     finally:
         envs.close()
         policy.train(was_training)

@@ -169,7 +169,7 @@ def _run(cfg: DictConfig, run_dir: Path, logger: MultiLogger) -> dict[str, Any]:
         aggregate, records = distributed.evaluate(evaluate, policy, benchmark, split,
                                                   num_envs=int(cfg.eval.num_envs),
                                                   deterministic=bool(cfg.eval.deterministic),
-                                                  max_episodes=cfg.eval.get("max_episodes"))
+                                                  max_episodes=cfg.eval.get("max_episodes"), preemptible=True)
         results[split] = aggregate
         episodes.extend({"split": split, **r} for r in records)
         logger.log_metrics(logger.last_step + 1, {f"eval/{split}/{k}": v for k, v in aggregate.items()})

@@ -4,7 +4,8 @@ Clusters stop jobs with a signal and a grace period: Slurm sends SIGTERM on pree
 ``--signal`` of the job, submitit's ``USR2`` by default, ``signal_delay_s`` before the time limit).
 The handler installed here only sets a flag, because a checkpoint written from inside a signal
 handler could catch a half-applied optimizer step. The trainer checks the flag after each update
-at a point where its state is consistent::
+at a point where its state is consistent, and after each episode of a collection or of the final
+evaluation, which can each take minutes, longer than a grace period::
 
     preemption.check(save)   # save() writes the checkpoint; then Preempted is raised
 
@@ -66,7 +67,7 @@ def _handler(signum: int, frame: Any) -> None:
         return
     if not _received:
         _received.append(signum)
-        log.warning("received %s: the run will checkpoint and stop after the current update",
+        log.warning("received %s: the run will checkpoint and stop after the current update or episode",
                     signal.Signals(signum).name)
 
 
@@ -114,14 +115,17 @@ def requested() -> bool:
     return distributed.any_rank(bool(_received))
 
 
-def check(save: Callable[[], Any]) -> None:
-    """After an update: if a stop was requested, call ``save()`` (on every rank; ``ctx.checkpoints``
-    writes on rank 0 only) and raise :class:`Preempted`."""
+def check(save: Callable[[], Any] | None) -> None:
+    """At a consistent point (after an update, a collected or an evaluated episode): if a stop was
+    requested, call ``save()`` (on every rank; ``ctx.checkpoints`` writes on rank 0 only) and raise
+    :class:`Preempted`. ``save=None`` where there is nothing new to keep (evaluation: a resumed run
+    plays it again from its first episode)."""
     if not requested():
         return
-    where = save()
+    where = save() if save is not None else None
     distributed.barrier()  # rank 0's checkpoint is complete before any rank leaves
-    raise Preempted(f"stopped by {received() or 'another rank'}; checkpoint {where}")
+    kept = f"checkpoint {where}" if where is not None else "no new checkpoint"
+    raise Preempted(f"stopped by {received() or 'another rank'}; {kept}")
 
 
 def hand_over() -> None:

@@ -144,14 +144,23 @@ def test_a_killed_run_resumes_to_the_uninterrupted_result(tmp_path, kill_step):
     assert evaluate(whole, benchmark, "val") == evaluate(resumed, benchmark, "val")
 
 
-def test_a_preempted_run_checkpoints_mid_epoch_and_resumes_exactly(tmp_path, monkeypatch):
+# The stop is checked after every collected episode and every update. Round 0 collects 8
+# episodes (checks 1-8) and trains 2 epochs of 2 batches (9-12); round 1 collects 8 (13-20), then
+# trains 2 epochs of 4 batches over the 16 (21-28).
+@pytest.mark.parametrize("stop_at, position", [
+    (3, {"step": 0, "iteration": 0, "epoch": 0, "batch": 0}),  # round 0, its 3rd episode
+    (15, {"step": 4, "iteration": 0, "epoch": 2, "batch": 0}),  # round 1, its 3rd episode
+    (22, {"step": 6, "iteration": 1, "epoch": 0, "batch": 2}),  # round 1, epoch 0, its 2nd batch
+])
+def test_a_preempted_run_checkpoints_where_it_was_asked_and_resumes_exactly(tmp_path, monkeypatch,
+                                                                              stop_at, position):
     from vln import preemption
 
     benchmark = TinyNav(train=24, val=8)
 
     def run(run_dir, resume, stop_at=0, seed=0):
-        updates = []
-        monkeypatch.setattr(preemption, "requested", lambda: (updates.append(1), len(updates) == stop_at)[1])
+        checks = []
+        monkeypatch.setattr(preemption, "requested", lambda: (checks.append(1), len(checks) == stop_at)[1])
         policy = build_policy("seq2seq", seed=seed, visual_dropout=0.3)
         aux = {"noisy": NoisyAux(policy.belief_size)}
         torch.manual_seed(123)
@@ -160,9 +169,9 @@ def test_a_preempted_run_checkpoints_mid_epoch_and_resumes_exactly(tmp_path, mon
 
     whole = run(tmp_path / "a", False)
     with pytest.raises(preemption.Preempted):
-        run(tmp_path / "b", False, stop_at=6)  # iteration 1, epoch 0, after its 2nd of 4 batches
+        run(tmp_path / "b", False, stop_at=stop_at)
     state = make_ctx(tmp_path / "b", whole, benchmark).checkpoints.load()
-    assert state["trainer"] == {"name": "dagger", "step": 6, "iteration": 1, "epoch": 0, "batch": 2}
+    assert state["trainer"] == {"name": "dagger", **position}
     resumed = run(tmp_path / "b", True, seed=1)
     a, b = whole.state_dict(), resumed.state_dict()
     assert all(torch.equal(a[k], b[k]) for k in a)

@@ -174,3 +174,12 @@ def test_torchrun_run_shares_rank0_run_dir(toy, vln_cli, tmp_path):
     assert resumed.returncode == 0, resumed.stderr[-3000:]
     final = json.loads((tmp_path / "b/results.json").read_text())
     assert final["status"] == "ok" and final["splits"] == results["splits"]
+
+    # SIGTERM during the sharded evaluation: the ranks check together and stop, resume evaluates again
+    stopped = _torchrun(tmp_path, "env.signal_at_val_episode=2", "hydra.run.dir=c")
+    assert stopped.returncode == 0, stopped.stderr[-3000:]
+    assert json.loads((tmp_path / "c/results.json").read_text())["status"] == "preempted"
+    resumed = _torchrun(tmp_path, "hydra.run.dir=c", "resume=true")
+    assert resumed.returncode == 0, resumed.stderr[-3000:]
+    final = json.loads((tmp_path / "c/results.json").read_text())
+    assert final["status"] == "ok" and final["splits"] == results["splits"]

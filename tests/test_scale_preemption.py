@@ -60,6 +60,22 @@ def test_signal_checkpoints_exits_cleanly_and_resume_matches(toy, vln_cli, tmp_p
     assert _same_weights(run, uninterrupted)
 
 
+def test_a_signal_in_evaluation_stops_it_and_resume_evaluates_again(toy, vln_cli, tmp_path, uninterrupted):
+    """The final evaluation takes minutes on a real benchmark, longer than a grace period."""
+    stopped = vln_cli("run", *TOY, "env.signal_at_val_episode=3", "hydra.run.dir=b")
+    assert stopped.returncode == 0, stopped.stderr
+    run = tmp_path / "b"
+    record = _results(run)
+    assert record["status"] == "preempted" and "SIGTERM" in record["error"], record
+    assert "splits" not in record and not (run / "episodes.jsonl").exists()
+    assert _same_weights(run, uninterrupted)  # training had finished: its final checkpoint stands
+
+    resumed = vln_cli("run", *TOY, "hydra.run.dir=b", "resume=true")
+    assert resumed.returncode == 0, resumed.stderr
+    assert _results(run)["status"] == "ok"
+    assert _results(run)["splits"] == _results(uninterrupted)["splits"]
+
+
 @pytest.mark.slow
 def test_kill_9_loses_only_the_work_since_the_last_checkpoint(toy, vln_cli, tmp_path, uninterrupted):
     env = {**os.environ, "WANDB_MODE": "disabled", "VLN_DATA_DIR": str(tmp_path / "data")}

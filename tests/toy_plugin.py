@@ -23,6 +23,7 @@ class CorridorConfig:
     length: int = 6
     episodes: int = 8
     fail: bool = False
+    signal_at_val_episode: int = 0  # the val env sends SIGTERM to its process as it starts this one
 
 
 @dataclass
@@ -37,8 +38,8 @@ class CorridorEpisode:
 class CorridorEnv(gym.Env):
     metadata = {"render_modes": []}
 
-    def __init__(self, episodes: list[CorridorEpisode], length: int) -> None:
-        self.episodes, self.length, self.cursor = episodes, length, 0
+    def __init__(self, episodes: list[CorridorEpisode], length: int, signal_at: int = 0) -> None:
+        self.episodes, self.length, self.cursor, self.signal_at = episodes, length, 0, signal_at
         self.observation_space = gym.spaces.Dict({
             "rgb": gym.spaces.Box(0, 255, (1, length, 3), np.uint8),
             "depth": gym.spaces.Box(0.0, 1.0, (1, length, 1), np.float32),
@@ -63,6 +64,11 @@ class CorridorEnv(gym.Env):
         self.episode = self.episodes[index % len(self.episodes)]
         self.cursor = index + 1
         self.pos, self.steps, self.path = self.episode.start, 0, [self.episode.start]
+        if self.cursor == self.signal_at:
+            import os
+            import signal
+
+            os.kill(os.getpid(), signal.SIGTERM)
         return self._obs(), self._info()
 
     def get_state(self) -> dict[str, Any]:
@@ -105,7 +111,7 @@ class CorridorBenchmark:
 
             raise UserError("corridor: asked to fail")
         rng = np.random.default_rng(seed)
-        self.length = cfg.length
+        self.length, self.signal_at_val_episode = cfg.length, cfg.get("signal_at_val_episode", 0)
         self._episodes = {}
         for split in ("train", "val"):
             eps = []
@@ -120,7 +126,8 @@ class CorridorBenchmark:
 
     def make_env(self, split: str, *, rank: int = 0, world: int = 1, seed: int = 0,
                  shuffle: bool = False) -> CorridorEnv:
-        return CorridorEnv(self._episodes[split][rank::world], self.length)
+        return CorridorEnv(self._episodes[split][rank::world], self.length,
+                           self.signal_at_val_episode if split == "val" else 0)
 
 
 @dataclass

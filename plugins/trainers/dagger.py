@@ -47,7 +47,8 @@ class DaggerTrainer:
             beta = beta_schedule(float(cfg.p), it + int(cfg.start_iteration))
             round_episodes = collect_dataset(ctx, cfg, iteration=it, beta=beta,
                                              num_episodes=int(cfg.update_size),
-                                             description=f"dagger it {it}: collect (beta={beta:.3f})")
+                                             description=f"dagger it {it}: collect (beta={beta:.3f})",
+                                             save=learner.save)
             data.add(round_episodes)
             if it < iteration:
                 continue  # a resumed run reloading the rounds it has already trained on

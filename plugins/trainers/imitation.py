@@ -12,12 +12,13 @@ Total loss = task loss (+ the progress monitor's, when the policy has one) + Σ 
 This file also holds what ``dagger.py`` reuses, since DAgger is this loop plus data aggregation:
 ``Learner`` (optimizer, RNG, checkpoints, one update, one epoch) and ``collect_dataset``.
 
-Resume: a checkpoint after every epoch (and after the update during which SIGTERM/SIGUSR1
-arrived, ``vln.preemption``) holds the weights, the optimizer, the trainer's position (iteration,
-epoch, batch) and the torch and numpy RNG states, including the numpy state the epoch's shuffle was
-drawn from; the collected episodes are files in ``<run_dir>/trainer_data``. A resumed run reloads
-them and continues with the next update exactly as the uninterrupted run would: collection uses its
-own seeded generator and fresh envs, never the training RNG.
+Resume: a checkpoint after every epoch (and after the update or the collected episode during which
+SIGTERM/SIGUSR1 arrived, ``vln.preemption``) holds the weights, the optimizer, the trainer's
+position (iteration, epoch, batch) and the torch and numpy RNG states, including the numpy state
+the epoch's shuffle was drawn from; the collected episodes are files in
+``<run_dir>/trainer_data``. A resumed run reloads them and continues with the next update exactly
+as the uninterrupted run would: collection uses its own seeded generator and fresh envs, never the
+training RNG.
 
 Several processes (torchrun): each rank collects from its own shard of the training split into its
 own files, gradients are averaged by ``vln.distributed.wrap``, and rank 0 writes checkpoints.
@@ -30,7 +31,7 @@ import contextlib
 import inspect
 import json
 import shutil
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import Any
 
@@ -169,13 +170,17 @@ def load_round(run_dir: str | Path, iteration: int) -> Aggregate | None:
 
 
 def collect_dataset(ctx: TrainContext, cfg: Any, *, iteration: int, beta: float, num_episodes: int,
-                    description: str) -> Aggregate:
+                    description: str, save: Callable[[], Any]) -> Aggregate:
     """The episodes of one collection round, from disk if a previous (killed) run completed it.
 
     Fresh envs and a generator seeded by (seed, iteration) make the round depend only on the
     policy's weights, so a resumed run collects exactly what the uninterrupted one did. Episodes
     are written in parts as they end (in the order the envs finish them, which is deterministic)
     and training reads them back from the files, in a fresh run as in a resumed one.
+
+    A stop signal is heeded after the episode that is playing: ``save()`` checkpoints the
+    trainer as it was before the round (nothing has trained since), and the resumed run collects
+    the round again from its start, since a half-collected round is not kept.
     """
     stored = load_round(ctx.run_dir, iteration)
     if stored is not None:
@@ -209,6 +214,7 @@ def collect_dataset(ctx: TrainContext, cfg: Any, *, iteration: int, beta: float,
                 bar.advance()
                 if len(buffer) == PART_SIZE:
                     flush()
+                preemption.check(save)
         if buffer:
             flush()
     finally:
@@ -412,7 +418,7 @@ class ImitationTrainer:
             return
         count = int(cfg.num_episodes) or len(ctx.benchmark.episodes(ctx.benchmark.train_split))
         episodes = collect_dataset(ctx, cfg, iteration=0, beta=1.0, num_episodes=count,
-                                   description="teacher forcing: expert episodes")
+                                   description="teacher forcing: expert episodes", save=learner.save)
         learner.train_epochs(episodes, iteration=0, start_epoch=learner.position["epoch"],
                              epochs=int(cfg.epochs), extra_logs=episode_summary(episodes, "collect"))
         learner.finish()
