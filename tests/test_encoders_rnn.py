@@ -91,6 +91,24 @@ def test_lstm_is_deterministic_per_seed_and_trains() -> None:
     assert not encoder.embedding.weight.grad[PAD_ID].any()
 
 
+def test_weights_load_only_where_the_words_have_the_same_ids(tmp_path: Path) -> None:
+    from vln.checkpoints import load_checkpoint, save_checkpoint
+
+    trained = build_lstm(_lstm(), benchmark=Benchmark())
+    save_checkpoint(tmp_path / "ckpt", {"encoder": trained.state_dict()})
+    state = load_checkpoint(tmp_path / "ckpt")["encoder"]
+    again = build_lstm(_lstm(), benchmark=Benchmark(list(reversed(TRAIN))))  # the same split
+    again.load_state_dict(state)
+    assert torch.equal(again.embedding.weight, trained.embedding.weight)
+    # as many words, counted otherwise: "stop" and "door" swap ids, and the tensors' shapes agree
+    other = build_lstm(_lstm(), benchmark=Benchmark([*TRAIN, "stop stop"]))
+    assert len(other.vocab) == len(trained.vocab) and other.vocab != trained.vocab
+    with pytest.raises(UserError, match=r"checkpoint's instruction vocabulary \(\d+ words\) is not"):
+        other.load_state_dict(state)
+    older = {k: v for k, v in state.items() if k != "vocabulary"}  # saved before the vocabulary was
+    again.load_state_dict(older)
+
+
 def test_lstm_needs_training_instructions() -> None:
     with pytest.raises(UserError, match="no episodes"):
         build_lstm(_lstm(), benchmark=Benchmark(train=[]))

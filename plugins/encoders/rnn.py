@@ -34,11 +34,31 @@ class RNNInstructionEncoder(nn.Module):
         if rnn_type.upper() not in {"LSTM", "GRU"}:
             raise UserError(f"encoder.rnn_type={rnn_type!r}: expected LSTM or GRU")
         self.vocab = vocab
+        # saved with the weights, so that a checkpoint cannot meet another dataset's word ids
+        self.register_buffer("vocabulary", torch.tensor([len(vocab), vocab.digest]))
         self.max_length = max_length
         self.embedding = embedding
         rnn = nn.LSTM if rnn_type.upper() == "LSTM" else nn.GRU
         self.rnn = rnn(embedding.embedding_dim, hidden_size, batch_first=True, bidirectional=bidirectional)
         self.output_size = hidden_size * (2 if bidirectional else 1)
+
+    def _load_from_state_dict(self, state_dict: dict[str, Any], prefix: str, *args: Any) -> None:
+        """Refuse weights whose word ids were counted on another training split.
+
+        The vocabulary is built from the training split, most frequent word first, so a dataset
+        generated with other sizes numbers its words otherwise. With as many words the embedding
+        rows would load without a complaint and each word would read as another one.
+        """
+        key = prefix + "vocabulary"
+        if key not in state_dict:  # a checkpoint from before the vocabulary was saved
+            state_dict[key] = self.vocabulary
+        elif not torch.equal(state_dict[key].cpu(), self.vocabulary.cpu()):
+            raise UserError(
+                f"the checkpoint's instruction vocabulary ({int(state_dict[key][0])} words) is not the one "
+                f"this run builds from its training split ({len(self.vocab)} words): evaluate it on the "
+                "dataset it was trained on (its env settings)"
+            )
+        super()._load_from_state_dict(state_dict, prefix, *args)
 
     def forward(self, texts: Sequence[str]) -> tuple[torch.Tensor, torch.Tensor]:
         ids = self.vocab.encode(list(texts), max_length=self.max_length)

@@ -5,6 +5,7 @@ Torch-free so vocabularies can be built and inspected without loading a model.
 
 from __future__ import annotations
 
+import hashlib
 import re
 from collections import Counter
 from collections.abc import Iterable, Sequence
@@ -39,6 +40,11 @@ class Vocabulary:
 
     def __len__(self) -> int:
         return len(self.words)
+
+    @cached_property
+    def digest(self) -> int:
+        """63 bits of a hash of the words in id order: what a checkpoint's embedding rows mean."""
+        return int.from_bytes(hashlib.sha256("\n".join(self.words).encode()).digest()[:8], "big") >> 1
 
     @cached_property
     def index(self) -> dict[str, int]:
