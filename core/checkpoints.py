@@ -110,6 +110,28 @@ def load_checkpoint(path: str | os.PathLike[str]) -> dict[str, Any]:
         raise UserError(f"checkpoint {path} is truncated or corrupt: {exc}") from None
 
 
+def load_weights(module: Any, weights: dict[str, Any], source: str | os.PathLike[str]) -> None:
+    """``module.load_state_dict(weights)``, with a one-line UserError when they do not fit.
+
+    Weights meet another module when a run is evaluated or resumed with other sizes than it was
+    trained with (``vln eval checkpoint=... policy.hidden_size=...``); torch would list every
+    tensor in a multi-line RuntimeError.
+    """
+    own = module.state_dict()
+    shapes = [k for k in own.keys() & weights.keys() if tuple(own[k].shape) != tuple(weights[k].shape)]
+    result = None if shapes else module.load_state_dict(weights, strict=False)
+    missing, unexpected = (result.missing_keys, result.unexpected_keys) if result else ((), ())
+    if shapes or missing or unexpected:
+        first = sorted(shapes)[0] if shapes else None
+        shape = (f" (first: {first}, saved {tuple(weights[first].shape)}, built {tuple(own[first].shape)})"
+                 if first else "")
+        raise UserError(
+            f"checkpoint {source}: its weights do not fit the {type(module).__name__} this config builds: "
+            f"{len(shapes)} tensors of another shape{shape}, {len(missing)} missing, {len(unexpected)} "
+            "unexpected; use the sizes and components it was trained with"
+        )
+
+
 class CheckpointManager:
     """Numbered checkpoints of one run, plus named ones (``best``); keeps the last ``keep``."""
 

@@ -19,7 +19,7 @@ from typing import Any
 from omegaconf import DictConfig, OmegaConf
 
 from vln import distributed, plugin_manager, preemption
-from vln.checkpoints import CheckpointManager
+from vln.checkpoints import CheckpointManager, load_weights
 from vln.errors import UserError
 from vln.interfaces import TrainContext
 from vln.io import atomic_write_json, atomic_write_jsonl
@@ -141,10 +141,10 @@ def _run(cfg: DictConfig, run_dir: Path, logger: MultiLogger) -> dict[str, Any]:
     checkpoints = distributed.main_only(CheckpointManager(run_dir, keep=int(cfg.keep_checkpoints)))
     if cfg.get("checkpoint"):
         state = checkpoints.load(Path(cfg.checkpoint).expanduser())
-        policy.load_state_dict(state["policy"])
+        load_weights(policy, state["policy"], cfg.checkpoint)
         for name, task in aux_tasks.items():
             if name in state.get("aux", {}):
-                task.load_state_dict(state["aux"][name])
+                load_weights(task, state["aux"][name], cfg.checkpoint)
         log.info("loaded weights from %s", cfg.checkpoint)
     seed_everything(int(cfg.seed))
     if cfg.train and cfg.get("trainer") is not None:

@@ -2,7 +2,7 @@ import numpy as np
 import pytest
 import torch
 
-from vln.checkpoints import CheckpointManager, load_checkpoint, save_checkpoint
+from vln.checkpoints import CheckpointManager, load_checkpoint, load_weights, save_checkpoint
 from vln.errors import UserError
 
 
@@ -65,3 +65,20 @@ def test_loading_does_not_unpickle(tmp_path):
 
     with pytest.raises(TypeError, match="cannot store Evil"):
         save_checkpoint(tmp_path / "ck", {"obj": Evil()})
+
+
+def test_weights_that_do_not_fit_are_a_one_line_error():
+    saved = torch.nn.Sequential(torch.nn.Linear(3, 4), torch.nn.Linear(4, 2)).state_dict()
+    fits = torch.nn.Sequential(torch.nn.Linear(3, 4), torch.nn.Linear(4, 2))
+    load_weights(fits, saved, "ckpt")
+    assert torch.equal(fits[1].weight, saved["1.weight"])
+    cases = {
+        "2 tensors of another shape \\(first: 0.bias, saved \\(4,\\), built \\(5,\\)\\)":
+            torch.nn.Sequential(torch.nn.Linear(3, 5), torch.nn.Linear(4, 2)),
+        "0 tensors of another shape, 2 missing, 0 unexpected":
+            torch.nn.Sequential(torch.nn.Linear(3, 4), torch.nn.Linear(4, 2), torch.nn.Linear(2, 2)),
+        "0 tensors of another shape, 0 missing, 2 unexpected": torch.nn.Sequential(torch.nn.Linear(3, 4)),
+    }
+    for message, module in cases.items():
+        with pytest.raises(UserError, match=f"checkpoint ckpt: .* do not fit the Sequential .*: {message}"):
+            load_weights(module, saved, "ckpt")

@@ -2,6 +2,7 @@
 
 import json
 import os
+import re
 from pathlib import Path
 
 import pytest
@@ -79,6 +80,13 @@ def test_eval_reuses_the_checkpoint_config_without_training(toy, vln_cli, tmp_pa
     logged = (tmp_path / "ev/metrics.jsonl").read_text()
     assert "loss/task" not in logged and "eval/val/sr" in logged  # evaluated, not trained
     assert not (tmp_path / "ev/checkpoints").exists()
+
+    other = vln_cli("eval", f"checkpoint={tmp_path}/train/checkpoints/final", "policy.hidden=5",
+                    "hydra.run.dir=ev5")
+    assert other.returncode == 2
+    assert other.stderr.strip().splitlines()[-1].startswith("vln: error: checkpoint ")
+    assert re.search(r"do not fit the Linear this config builds: \d+ tensors of another shape", other.stderr)
+    assert "Traceback" not in other.stderr
 
 
 @pytest.mark.parametrize("launcher", ["basic", "joblib"])

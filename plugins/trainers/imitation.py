@@ -40,6 +40,7 @@ import torch
 import torch.nn.functional as F
 
 from vln import distributed, preemption
+from vln.checkpoints import load_weights
 from vln.errors import UserError
 from vln.interfaces import TrainContext
 from vln.io import atomic_write_json
@@ -291,9 +292,9 @@ class Learner:
                 shutil.rmtree(old, ignore_errors=True)
             return
         state = self.ctx.checkpoints.load(latest)
-        self.policy.load_state_dict(state["policy"])
+        load_weights(self.policy, state["policy"], latest)
         for n, task in self.aux_tasks.items():
-            task.load_state_dict(state["aux"][n])
+            load_weights(task, state["aux"][n], latest)
         self.optimizer.load_state_dict(state["optimizer"])
         trainer = state["trainer"]
         if trainer.get("name") != self.name:

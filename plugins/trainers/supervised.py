@@ -34,6 +34,7 @@ import torch.nn.functional as F
 from torch import Tensor
 
 from vln import preemption
+from vln.checkpoints import load_weights
 from vln.errors import UserError
 from vln.evaluation import evaluate
 from vln.interfaces import TrainContext
@@ -205,9 +206,9 @@ class Run:
             raise UserError(
                 f"resume: checkpoint {latest} was written by trainer {trainer.get('name')}, not {self.name}"
             )
-        self.policy.load_state_dict(state["policy"])
+        load_weights(self.policy, state["policy"], latest)
         for n, task in self.aux_tasks.items():
-            task.load_state_dict(state["aux"][n])
+            load_weights(task, state["aux"][n], latest)
         self.set_lr(float(trainer["lr"]))
         self.optimizer.load_state_dict(state["optimizer"])
         self.step = int(trainer["step"])
@@ -330,7 +331,7 @@ class Run:
         """Leave the selected weights in the policy: they are what the experiment evaluates."""
         path = self.ctx.checkpoints.dir / BEST
         if path.is_dir():
-            self.policy.load_state_dict(self.ctx.checkpoints.load(path)["policy"])
+            load_weights(self.policy, self.ctx.checkpoints.load(path)["policy"], path)
 
 
 def imitation_loss(
