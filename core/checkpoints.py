@@ -118,7 +118,8 @@ def load_weights(module: Any, weights: dict[str, Any], source: str | os.PathLike
     tensor in a multi-line RuntimeError.
     """
     own = module.state_dict()
-    shapes = [k for k in own.keys() & weights.keys() if tuple(own[k].shape) != tuple(weights[k].shape)]
+    shapes = [k for k in own.keys() & weights.keys()  # tensors; a module's extra state may be anything
+              if hasattr(own[k], "shape") and tuple(own[k].shape) != tuple(getattr(weights[k], "shape", ()))]
     result = None if shapes else module.load_state_dict(weights, strict=False)
     missing, unexpected = (result.missing_keys, result.unexpected_keys) if result else ((), ())
     if shapes or missing or unexpected:
