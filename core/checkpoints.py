@@ -117,18 +117,21 @@ def load_weights(module: Any, weights: dict[str, Any], source: str | os.PathLike
     trained with (``vln eval checkpoint=... policy.hidden_size=...``); torch would list every
     tensor in a multi-line RuntimeError.
     """
+
+    def shape(value: Any) -> tuple[int, ...] | None:  # None: a module's extra state, any value
+        return tuple(value.shape) if hasattr(value, "shape") else None
+
     own = module.state_dict()
-    shapes = [k for k in own.keys() & weights.keys()  # tensors; a module's extra state may be anything
-              if hasattr(own[k], "shape") and tuple(own[k].shape) != tuple(getattr(weights[k], "shape", ()))]
+    shapes = sorted(k for k in own.keys() & weights.keys() if shape(own[k]) != shape(weights[k]))
     result = None if shapes else module.load_state_dict(weights, strict=False)
     missing, unexpected = (result.missing_keys, result.unexpected_keys) if result else ((), ())
     if shapes or missing or unexpected:
-        first = sorted(shapes)[0] if shapes else None
-        shape = (f" (first: {first}, saved {tuple(weights[first].shape)}, built {tuple(own[first].shape)})"
-                 if first else "")
+        where = ""
+        if shapes:
+            where = f" (first: {shapes[0]}, saved {shape(weights[shapes[0]])}, built {shape(own[shapes[0]])})"
         raise UserError(
             f"checkpoint {source}: its weights do not fit the {type(module).__name__} this config builds: "
-            f"{len(shapes)} tensors of another shape{shape}, {len(missing)} missing, {len(unexpected)} "
+            f"{len(shapes)} tensors of another shape{where}, {len(missing)} missing, {len(unexpected)} "
             "unexpected; use the sizes and components it was trained with"
         )
 
