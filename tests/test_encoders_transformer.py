@@ -222,6 +222,20 @@ def test_projection_and_finetune_mode(tiny_bert: Path, tmp_path: Path) -> None:
     assert any(k.startswith("transformer.") for k in tuned.state_dict())
 
 
+def test_finetuned_weights_train_at_the_encoders_own_learning_rate(tiny_bert: Path, tmp_path: Path) -> None:
+    from vln.plugins.trainers.imitation import adam_groups
+
+    def groups(**cfg: object) -> list[tuple[float, int]]:
+        encoder = build_transformer(_cfg(tiny_bert, mode="finetune", projection=8, **cfg),
+                                    benchmark=Benchmark(), cache_dir=tmp_path)
+        found = adam_groups([encoder], list(encoder.parameters()), 1e-3)
+        return [(g["lr"], sum(p.numel() for p in g["params"])) for g in found]
+
+    transformer = groups()[0][1]
+    assert groups() == [(5e-5, transformer), (1e-3, 32 * 8 + 8)]  # the projection trains from scratch
+    assert groups(lr=0.0) == [(1e-3, transformer + 32 * 8 + 8)]
+
+
 def test_roberta_frozen_and_finetune(tiny_roberta: Path, tmp_path: Path) -> None:
     encoder = build_transformer(_cfg(tiny_roberta, roberta=True), benchmark=Benchmark(), cache_dir=tmp_path)
     features, mask = encoder(TRAIN[:2] + VAL[:1])

@@ -89,6 +89,7 @@ class MLMConfig:
 class BertEncoderConfig:
     model: str = "bert-base-multilingual-cased"  # name in the local HF cache, or a save_pretrained dir
     mode: str = "frozen"  # frozen (features cached on disk) | finetune (trained end to end)
+    lr: float = 5e-5  # finetune: Adam lr of the pretrained transformer's weights (0: the trainer's)
     max_length: int = 512
     projection: int = 0  # > 0: trainable linear projection to this size
     batch_size: int = 32  # texts per forward pass when extracting frozen features

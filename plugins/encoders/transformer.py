@@ -88,6 +88,7 @@ class TransformerInstructionEncoder(nn.Module):
         index: InstructionIndex,
         batch_size: int,
         memory_cache: int,
+        lr: float = 0.0,
     ) -> None:
         super().__init__()
         if mode not in MODES:
@@ -103,6 +104,8 @@ class TransformerInstructionEncoder(nn.Module):
         if mode == "finetune":
             self.tokenizer, self.transformer = load_pretrained(model_dir)
             self._length = max_tokens(self.tokenizer, self.transformer.config, max_length)
+            # pretrained weights are fine-tuned at ~5e-5, where the policy from scratch takes 1e-3
+            self.transformer.learning_rate = lr
         else:
             self._backend = _FrozenBackend(model_dir, max_length)
             self.feature_dir = (
@@ -231,6 +234,7 @@ def build_transformer(
         index=index,
         batch_size=cfg.batch_size,
         memory_cache=cfg.memory_cache,
+        lr=cfg.lr,
     )
     if cfg.mode == "frozen" and cfg.precompute:
         encoder.precompute(index.texts())

@@ -258,6 +258,26 @@ def length_buckets(rng: np.random.Generator, episodes: Sequence[Rollout],
     return [batches[i] for i in rng.permutation(len(batches))]
 
 
+def adam_groups(modules: Sequence[torch.nn.Module], params: list[torch.nn.Parameter],
+                lr: float) -> list[dict[str, Any]]:
+    """``params`` at ``lr``, except those of a submodule that sets its own ``learning_rate`` (> 0).
+
+    A pretrained transformer fine-tuned with the policy (``encoder.mode=finetune``) sets
+    ``encoder.lr``: at the 1e-3 that trains the policy's layers from scratch, its weights would
+    be overwritten within a few hundred updates.
+    """
+    rates: dict[int, float] = {}
+    for module in modules:
+        for sub in module.modules():
+            rate = float(getattr(sub, "learning_rate", 0.0) or 0.0)
+            if rate > 0:
+                rates.update((id(p), rate) for p in sub.parameters())
+    groups: dict[float, list[torch.nn.Parameter]] = {}
+    for p in params:
+        groups.setdefault(rates.get(id(p), lr), []).append(p)
+    return [{"params": group, "lr": rate} for rate, group in groups.items()]
+
+
 class Learner:
     """Optimizer, RNG, position and checkpoints of a supervised run over stored episodes."""
 
@@ -272,7 +292,8 @@ class Learner:
             raise UserError(f"trainer={name}: the policy has no trainable parameters "
                             "(stop/random/oracle are evaluated, not trained: set train=false)")
         self.params = params
-        self.optimizer = torch.optim.Adam(params, lr=float(cfg.lr))
+        self.optimizer = torch.optim.Adam(adam_groups([self.policy, *self.aux_tasks.values()], params,
+                                                      float(cfg.lr)), lr=float(cfg.lr))
         self.model = distributed.wrap(self.policy)  # DDP over several processes, the policy over one
         self.aux_models = {n: distributed.wrap(t) for n, t in self.aux_tasks.items()}
         self.rng = np.random.default_rng(int(ctx.seed))
