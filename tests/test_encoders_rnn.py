@@ -100,7 +100,7 @@ def test_weights_load_only_where_the_words_have_the_same_ids(tmp_path: Path) -> 
     again = build_lstm(_lstm(), benchmark=Benchmark(list(reversed(TRAIN))))  # the same split
     again.load_state_dict(state)
     assert torch.equal(again.embedding.weight, trained.embedding.weight)
-    # as many words, counted otherwise: "stop" and "door" swap ids, and the tensors' shapes agree
+    # as many words, counted otherwise ("stop" moves to the front): the tensors' shapes agree
     other = build_lstm(_lstm(), benchmark=Benchmark([*TRAIN, "stop stop"]))
     assert len(other.vocab) == len(trained.vocab) and other.vocab != trained.vocab
     with pytest.raises(UserError, match=r"checkpoint's instruction vocabulary \(\d+ words\) is not"):
