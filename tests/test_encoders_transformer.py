@@ -223,13 +223,13 @@ def test_projection_and_finetune_mode(tiny_bert: Path, tmp_path: Path) -> None:
 
 
 def test_finetuned_weights_train_at_the_encoders_own_learning_rate(tiny_bert: Path, tmp_path: Path) -> None:
-    from vln.plugins.trainers.imitation import adam_groups
+    from vln.plugins.trainers.optimizer import adam
 
     def groups(**cfg: object) -> list[tuple[float, int]]:
         encoder = build_transformer(_cfg(tiny_bert, mode="finetune", projection=8, **cfg),
                                     benchmark=Benchmark(), cache_dir=tmp_path)
-        found = adam_groups([encoder], list(encoder.parameters()), 1e-3)
-        return [(g["lr"], sum(p.numel() for p in g["params"])) for g in found]
+        optimizer = adam([encoder], 1e-3, "test")
+        return sorted((g["lr"], sum(p.numel() for p in g["params"])) for g in optimizer.param_groups)
 
     transformer = groups()[0][1]
     assert groups() == [(5e-5, transformer), (1e-3, 32 * 8 + 8)]  # the projection trains from scratch

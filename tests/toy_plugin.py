@@ -6,6 +6,8 @@ heavy built-ins, in well under a second per run. Not part of the product.
 
 from __future__ import annotations
 
+import os
+import signal
 from dataclasses import dataclass
 from typing import Any
 
@@ -65,9 +67,6 @@ class CorridorEnv(gym.Env):
         self.cursor = index + 1
         self.pos, self.steps, self.path = self.episode.start, 0, [self.episode.start]
         if self.cursor == self.signal_at:
-            import os
-            import signal
-
             os.kill(os.getpid(), signal.SIGTERM)
         return self._obs(), self._info()
 
@@ -191,8 +190,6 @@ class OneLoopTrainer:
         self.cfg = cfg
 
     def fit(self, ctx: Any) -> None:
-        import os
-        import signal
         import time
 
         import torch

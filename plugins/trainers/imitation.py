@@ -47,6 +47,7 @@ from vln.io import atomic_write_json
 from vln.plugins.auxtasks import fusion_entropy_coef
 from vln.plugins.auxtasks.objective import aux_objective
 from vln.plugins.auxtasks.progress import progress_target
+from vln.plugins.trainers.optimizer import adam
 from vln.progress import progress
 from vln.rollout import (
     MISSING_EXPERT,
@@ -258,26 +259,6 @@ def length_buckets(rng: np.random.Generator, episodes: Sequence[Rollout],
     return [batches[i] for i in rng.permutation(len(batches))]
 
 
-def adam_groups(modules: Sequence[torch.nn.Module], params: list[torch.nn.Parameter],
-                lr: float) -> list[dict[str, Any]]:
-    """``params`` at ``lr``, except those of a submodule that sets its own ``learning_rate`` (> 0).
-
-    A pretrained transformer fine-tuned with the policy (``encoder.mode=finetune``) sets
-    ``encoder.lr``: at the 1e-3 that trains the policy's layers from scratch, its weights would
-    be overwritten within a few hundred updates.
-    """
-    rates: dict[int, float] = {}
-    for module in modules:
-        for sub in module.modules():
-            rate = float(getattr(sub, "learning_rate", 0.0) or 0.0)
-            if rate > 0:
-                rates.update((id(p), rate) for p in sub.parameters())
-    groups: dict[float, list[torch.nn.Parameter]] = {}
-    for p in params:
-        groups.setdefault(rates.get(id(p), lr), []).append(p)
-    return [{"params": group, "lr": rate} for rate, group in groups.items()]
-
-
 class Learner:
     """Optimizer, RNG, position and checkpoints of a supervised run over stored episodes."""
 
@@ -286,14 +267,8 @@ class Learner:
         self.device = torch.device(ctx.device)
         self.policy = ctx.policy.to(self.device)
         self.aux_tasks = {n: t.to(self.device) for n, t in ctx.aux_tasks.items()}
-        params = [p for p in self.policy.parameters() if p.requires_grad]
-        params += [p for t in self.aux_tasks.values() for p in t.parameters() if p.requires_grad]
-        if not params:
-            raise UserError(f"trainer={name}: the policy has no trainable parameters "
-                            "(stop/random/oracle are evaluated, not trained: set train=false)")
-        self.params = params
-        self.optimizer = torch.optim.Adam(adam_groups([self.policy, *self.aux_tasks.values()], params,
-                                                      float(cfg.lr)), lr=float(cfg.lr))
+        self.optimizer = adam([self.policy, *self.aux_tasks.values()], float(cfg.lr), name)
+        self.params = [p for group in self.optimizer.param_groups for p in group["params"]]
         self.model = distributed.wrap(self.policy)  # DDP over several processes, the policy over one
         self.aux_models = {n: distributed.wrap(t) for n, t in self.aux_tasks.items()}
         self.rng = np.random.default_rng(int(ctx.seed))

@@ -42,6 +42,7 @@ from vln.metrics import LOWER_IS_BETTER
 from vln.plugins.auxtasks import fusion_entropy_coef
 from vln.plugins.auxtasks.objective import aux_objective
 from vln.plugins.auxtasks.progress import progress_target
+from vln.plugins.trainers.optimizer import adam
 from vln.progress import progress
 from vln.rollout import MISSING_EXPERT, Rollout, collect, make_vector_env
 
@@ -171,14 +172,8 @@ class Run:
         self.device = torch.device(ctx.device)
         self.policy = ctx.policy.to(self.device)
         self.aux_tasks = {n: t.to(self.device) for n, t in ctx.aux_tasks.items()}
-        self.params = [p for p in self.policy.parameters() if p.requires_grad]
-        self.params += [p for t in self.aux_tasks.values() for p in t.parameters() if p.requires_grad]
-        if not self.params:
-            raise UserError(
-                f"trainer={name}: the policy has no trainable parameters "
-                "(stop/random/oracle are evaluated, not trained: set train=false)"
-            )
-        self.optimizer = torch.optim.Adam(self.params, lr=lr)
+        self.set_lr(lr)
+        self.params = [p for group in self.optimizer.param_groups for p in group["params"]]
         self.rng = np.random.default_rng(int(ctx.seed))  # minibatch order; checkpointed
         self.step = 0
         self.position: dict[str, Any] = {"epoch": 0}
@@ -192,7 +187,7 @@ class Run:
 
     def set_lr(self, lr: float) -> None:
         """A fresh Adam at ``lr`` (Misra's RL phase after the supervised start uses its own)."""
-        self.optimizer = torch.optim.Adam(self.params, lr=lr)
+        self.optimizer = adam([self.policy, *self.aux_tasks.values()], lr, self.name)
 
     # -- checkpoints ------------------------------------------------------------------------------
 
