@@ -23,7 +23,7 @@ def test_registration_imports_neither_torch_nor_transformers() -> None:
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout
     instruction, visual, heavy = json.loads(out.strip().splitlines()[-1])
     assert {"bert", "features", "glove", "lstm", "roberta"} <= set(instruction)
-    assert {"cnn", "depth", "resnet"} <= set(visual)
+    assert {"cnn", "depth", "efficientnet", "resnet"} <= set(visual)
     assert heavy == []
 
 
@@ -36,13 +36,14 @@ OVERRIDES = {
     "cnn": {"modalities": ["rgb"]},
     "resnet": {"trainable": True, "arch": "resnet18"},
     "depth": {"checkpoint": "/ckpt.pth", "baseplanes": 16, "trainable": None},
+    "efficientnet": {"output_stride": 32, "trainable": True, "weights": "/lite0.pth"},
 }
 
 
 @pytest.mark.parametrize("name", sorted(OVERRIDES))
 def test_configs_take_command_line_overrides(name: str) -> None:
     registry = plugin_manager.load()
-    kind = "visual_encoders" if name in {"cnn", "resnet", "depth"} else "instruction_encoders"
+    kind = "visual_encoders" if name in {"cnn", "resnet", "depth", "efficientnet"} else "instruction_encoders"
     dotlist = [
         f"{k}={'null' if v is None else str(v).lower() if isinstance(v, bool) else v}".replace("'", "")
         for k, v in OVERRIDES[name].items()

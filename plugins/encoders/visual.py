@@ -436,3 +436,20 @@ def build_depth(cfg: Any, **_: Any) -> VisualEncoder:
         else:
             branches[modality] = _cnn_branch(modality, cfg, cfg.rgb_channels, cfg.rgb_size)
     return VisualEncoder(branches)
+
+
+def build_efficientnet(cfg: Any, **_: Any) -> VisualEncoder:
+    from vln.plugins.encoders.efficientnet import MEAN, STD, EfficientNetLite0, load_imagenet_weights
+
+    branches = {}
+    for modality in _modalities(cfg):
+        if modality == "rgb":
+            backbone = EfficientNetLite0(cfg.output_stride)
+            if cfg.weights:
+                load_imagenet_weights(backbone, Path(cfg.weights).expanduser())
+            trainable = cfg.trainable if cfg.trainable is not None else not cfg.weights
+            branches[modality] = Branch(modality, backbone, backbone.out_channels, cfg.rgb_size, cfg.grid,
+                                        trainable=trainable, normalize=(MEAN, STD))
+        else:
+            branches[modality] = _cnn_branch(modality, cfg, cfg.depth_channels, cfg.depth_size)
+    return VisualEncoder(branches)
