@@ -9,7 +9,7 @@ repeated an episode would otherwise bias the means silently.
 from __future__ import annotations
 
 import json
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import Any
 
@@ -24,17 +24,17 @@ from vln.rollout import make_vector_env, run_episodes
 
 
 def evaluate(policy: Any, benchmark: Any, split: str, *, num_envs: int = 1, deterministic: bool = True,
-             max_episodes: int | None = None, seed: int = 0, stop_checks: int = 0
-             ) -> tuple[dict[str, float], list[dict[str, Any]]]:
+             max_episodes: int | None = None, seed: int = 0, stop_checks: int = 0,
+             save: Callable[[], Any] | None = None) -> tuple[dict[str, float], list[dict[str, Any]]]:
     """Aggregate metrics (mean of each, ``vln.metrics.summarize``) and records in split order.
 
     Sampled decoding (``deterministic=False``) draws from a generator seeded with ``seed``, so it
     repeats too. Records: episode_id, instruction_id, metrics, path, steps.
 
     After each of the first ``stop_checks`` episodes a stop signal ends the run
-    (``vln.preemption.check``). A trainer's selection pass leaves it at 0, since only the trainer
-    knows what to checkpoint; the run's final evaluation checks, so that a signal during its
-    minutes is heeded within one episode.
+    (``vln.preemption.check(save)``), so that a signal during minutes of evaluation is heeded
+    within one episode. ``save`` checkpoints what a trainer's selection pass needs to start over;
+    the run's final evaluation has nothing to save (None).
     """
     episodes = list(benchmark.episodes(split))
     total = len(episodes) if max_episodes is None else min(int(max_episodes), len(episodes))
@@ -72,7 +72,7 @@ def evaluate(policy: Any, benchmark: Any, split: str, *, num_envs: int = 1, dete
                 bar.advance()
                 bar.set(sr=successes / played)
                 if played <= stop_checks:
-                    preemption.check(None)
+                    preemption.check(save)
     finally:
         envs.close()
         policy.train(was_training)

@@ -115,6 +115,47 @@ def test_supervised_resumes_to_the_same_weights(tmp_path):
             torch.testing.assert_close(v, w, msg=k)
 
 
+def test_a_stop_during_model_selection_resumes_with_that_selection(tmp_path, monkeypatch):
+    """A signal is heeded within a selection episode; the resumed run selects again, then goes on."""
+    import vln.plugins.trainers.supervised as supervised
+    from vln import preemption
+
+    real_evaluate, passes, stop_in = supervised.evaluate, [], {"pass": 0}
+
+    def counted(*args, **kwargs):
+        passes.append(len(passes) + 1)
+        try:
+            return real_evaluate(*args, **kwargs)
+        finally:
+            passes[-1] = 0  # the pass is over: no stop outside it
+    monkeypatch.setattr(supervised, "evaluate", counted)
+    monkeypatch.setattr(preemption, "requested",
+                        lambda: bool(stop_in["pass"] and passes and passes[-1] == stop_in["pass"]))
+
+    def fit(run_dir, resume=False):
+        passes.clear()
+        policy, bench = _blocks()
+        trainer = SupervisedTrainer(OmegaConf.structured(SupervisedConfig(**dict(SMALL, epochs=3))))
+        logger, ctx = _fit(trainer, policy, bench, run_dir, resume=resume)
+        return policy, logger, ctx
+
+    whole, whole_log, _ = fit(tmp_path / "a")
+    stop_in["pass"] = 2  # the selection after the second epoch
+    with pytest.raises(preemption.Preempted):
+        fit(tmp_path / "b")
+    stopped = make_ctx(tmp_path / "b", whole, _blocks()[1]).checkpoints.load()
+    assert stopped["trainer"]["position"] == {"epoch": 2, "selecting": True}
+    stop_in["pass"] = 0
+    resumed, resumed_log, ctx = fit(tmp_path / "b", resume=True)
+    # the selection again, then only the third epoch
+    assert len(resumed_log.series("train/loss")) == 1 and set(resumed_log.series("train/epoch")) == {2.0}
+    assert len(resumed_log.series("select/best")) == 2
+    assert resumed_log.series("select/best")[-1] == whole_log.series("select/best")[-1]
+    for (k, v), w in zip(whole.state_dict().items(), resumed.state_dict().values(), strict=True):
+        if isinstance(v, torch.Tensor):
+            torch.testing.assert_close(v, w, msg=k)
+
+
 @pytest.mark.parametrize(
     "trainer_cls, config", [(BanditTrainer, BanditConfig), (ReinforceTrainer, ReinforceConfig)]
 )

@@ -67,14 +67,10 @@ class BanditTrainer:
             if bool(cfg.reset_direction_head) and hasattr(run.policy, "reset_direction_head"):
                 run.policy.reset_direction_head()
             run.set_lr(float(cfg.lr))
-            run.position = {"phase": "rl", "epoch": 0}
-            run.select()
-            run.save()
+            run.finish_epoch({"phase": "rl", "epoch": 0})
         for epoch in range(int(run.position["epoch"]), int(cfg.epochs)):
             ctx.logger.log_metrics(run.step, self.epoch(run, epoch))
-            run.select()
-            run.position = {"phase": "rl", "epoch": epoch + 1}
-            run.save()
+            run.finish_epoch({"phase": "rl", "epoch": epoch + 1})
         run.restore_best()
 
     def epoch(self, run: Run, epoch: int) -> dict[str, float]:

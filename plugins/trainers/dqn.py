@@ -113,9 +113,7 @@ class DQNTrainer:
             for p in target.parameters():
                 p.requires_grad_(False)
             ctx.logger.log_metrics(run.step, self.epoch(run, target, replay, epoch))
-            run.select()
-            run.position = {"epoch": epoch + 1, "env_steps": run.position["env_steps"]}
-            run.save()
+            run.finish_epoch({"epoch": epoch + 1, "env_steps": run.position["env_steps"]})
         run.restore_best()
 
     def epoch(self, run: Run, target: nn.Module, replay: Replay, epoch: int) -> dict[str, float]:

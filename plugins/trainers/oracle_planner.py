@@ -37,9 +37,7 @@ class OraclePlannerTrainer:
         run.resume()
         for epoch in range(int(run.position["epoch"]), int(self.cfg.epochs)):
             ctx.logger.log_metrics(run.step, self.epoch(run, epoch))
-            run.select()
-            run.position = {"epoch": epoch + 1}
-            run.save()
+            run.finish_epoch({"epoch": epoch + 1})
         run.restore_best()
 
     def epoch(self, run: Run, epoch: int) -> dict[str, float]:

@@ -211,6 +211,8 @@ class Run:
         self.best = trainer["best"]
         torch.set_rng_state(state["rng"]["torch"])
         self.rng.bit_generator.state = state["rng"]["numpy"]
+        if self.position.pop("selecting", False):  # stopped during a selection pass: do it again
+            self.finish_epoch(self.position)
         return True
 
     def _state(self) -> dict[str, Any]:
@@ -301,7 +303,20 @@ class Run:
 
     # -- model selection --------------------------------------------------------------------------
 
-    def select(self) -> float:
+    def finish_epoch(self, position: dict[str, Any]) -> None:
+        """Select, then checkpoint ``position``, where the run goes on.
+
+        The selection pass plays up to a few hundred episodes (half a minute on the blocks), too
+        long to wait out a cluster's grace period. A stop signal during it checkpoints ``position``
+        marked ``selecting``; the resumed run selects again (greedy and seeded, so with the same
+        score) before it goes on.
+        """
+        self.position = {**position, "selecting": True}
+        self._select()
+        self.position = dict(position)
+        self.save()
+
+    def _select(self) -> float:
         """Score the policy on the selection split; keep its weights as ``best`` when it improves."""
         limit = int(self.cfg.select_episodes) or None
         aggregate, _ = evaluate(
@@ -312,6 +327,8 @@ class Run:
             deterministic=True,
             max_episodes=limit,
             seed=int(self.ctx.seed),
+            stop_checks=len(self.ctx.benchmark.episodes(self.select_split)),
+            save=self.save,
         )
         score = float(aggregate[self.metric])
         better = self.best is None or (score < self.best if self.lower_is_better else score > self.best)
@@ -422,10 +439,8 @@ class SupervisedTrainer:
                 episodes=run.episodes_per_epoch(),
                 description=f"supervised epoch {epoch + 1}/{self.cfg.epochs}",
             )
-            run.select()
             ctx.logger.log_metrics(run.step, logs | {"train/epoch": float(epoch)})
-            run.position = {"epoch": epoch + 1}
-            run.save()
+            run.finish_epoch({"epoch": epoch + 1})
         run.restore_best()
 
 
