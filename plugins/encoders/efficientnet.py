@@ -88,8 +88,11 @@ class EfficientNetLite0(nn.Module):
             self._conv_head = nn.Conv2d(channels, 1280, 1, bias=False)
             self._bn1 = _bn(1280)
             self._fc = nn.Linear(1280, 1000)
+        # depthwise convolutions run 1.1-1.6x faster on CPU in channels-last layout, same outputs
+        self.to(memory_format=torch.channels_last)
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
+        x = x.contiguous(memory_format=torch.channels_last)
         x = F.relu6(self._bn0(self._conv_stem(_same_pad(x, 3, 2))))
         for block in self._blocks:
             x = block(x)
