@@ -81,6 +81,10 @@ def test_bad_weight_files_are_one_line_errors(tmp_path) -> None:
     torch.save({k: v[:1] if v.dim() else v for k, v in net.state_dict().items()}, shapes)
     with pytest.raises(UserError, match="_conv_stem.weight is"):
         load_imagenet_weights(net, shapes)
+    tensor = tmp_path / "tensor.pth"
+    torch.save(torch.zeros(3), tensor)
+    with pytest.raises(UserError, match="expected a state dict, got Tensor"):
+        load_imagenet_weights(net, tensor)
     with pytest.raises(UserError, match="output_stride=4"):
         EfficientNetLite0(4)
 

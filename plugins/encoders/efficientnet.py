@@ -73,7 +73,8 @@ class EfficientNetLite0(nn.Module):
     def __init__(self, output_stride: int = 16, classifier: bool = False) -> None:
         super().__init__()
         if output_stride not in STRIDES or (classifier and output_stride != 32):
-            raise UserError(f"visual.output_stride={output_stride}: expected one of {sorted(STRIDES)}")
+            raise UserError(f"visual.output_stride={output_stride}: expected one of {sorted(STRIDES)} "
+                            "(32 with the classifier)")
         self._conv_stem = nn.Conv2d(3, 32, 3, 2, bias=False)
         self._bn0 = _bn(32)
         blocks, channels = [], 32
@@ -113,8 +114,10 @@ def load_imagenet_weights(net: EfficientNetLite0, path: Path) -> None:
             f"visual.weights={path}: not a weights-only torch file ({str(exc).splitlines()[0]})"
         ) from exc
     wanted = net.state_dict()
+    if not isinstance(state, dict):
+        raise UserError(f"visual.weights={path}: expected a state dict, got {type(state).__name__}")
     missing = sorted(set(wanted) - set(state))
-    if missing or not isinstance(state, dict):
+    if missing:
         raise UserError(f"visual.weights={path}: not EfficientNet-Lite0 ImageNet weights "
                         f"({len(missing)} of its tensors missing, e.g. {missing[:1]})")
     shapes = [k for k in wanted if tuple(state[k].shape) != tuple(wanted[k].shape)]

@@ -316,7 +316,7 @@ class Run:
         self.position = dict(position)
         self.save()
 
-    def _select(self) -> float:
+    def _select(self) -> None:
         """Score the policy on the selection split; keep its weights as ``best`` when it improves."""
         limit = int(self.cfg.select_episodes) or None
         aggregate, _ = evaluate(
@@ -337,7 +337,6 @@ class Run:
             self.ctx.checkpoints.save(self.step, self._state(), tag=BEST)
         logs = {f"select/{self.select_split}/{k}": v for k, v in aggregate.items()}
         self.ctx.logger.log_metrics(self.step, logs | {"select/best": float(self.best)})
-        return score
 
     def restore_best(self) -> None:
         """Leave the selected weights in the policy: they are what the experiment evaluates."""
