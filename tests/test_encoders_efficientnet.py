@@ -59,9 +59,9 @@ def test_the_default_config_gives_a_frozen_pretrained_rgb_branch() -> None:
 
 @pytest.mark.parametrize("stride,cells", [(8, 8), (16, 4), (32, 2)])
 def test_tensorflow_same_padding_gives_ceil_sized_maps(stride: int, cells: int) -> None:
-    for size in (64, 63):
-        assert EfficientNetLite0(stride)(torch.zeros(1, 3, size, size)).shape[-1] == -(-size // stride)
-    assert -(-64 // stride) == cells
+    net = EfficientNetLite0(stride)
+    assert net(torch.zeros(1, 3, 64, 64)).shape[-2:] == (cells, cells)
+    assert net(torch.zeros(1, 3, 63, 63)).shape[-2:] == (cells, cells)  # ceil(63 / stride)
 
 
 def test_bad_weight_files_are_one_line_errors(tmp_path) -> None:
