@@ -30,6 +30,7 @@ cache_dir: ${oc.env:VLN_CACHE_DIR,'~/.cache/vln/cache'}
 eval:
   splits: null             # null = the benchmark's eval splits
   num_envs: 1
+  async_envs: true         # false: the num_envs environments step in this process (trainer.async_envs)
   deterministic: true
   max_episodes: null
 

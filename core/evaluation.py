@@ -23,7 +23,8 @@ from vln.progress import progress
 from vln.rollout import make_vector_env, run_episodes
 
 
-def evaluate(policy: Any, benchmark: Any, split: str, *, num_envs: int = 1, deterministic: bool = True,
+def evaluate(policy: Any, benchmark: Any, split: str, *, num_envs: int = 1, async_envs: bool = True,
+             deterministic: bool = True,
              max_episodes: int | None = None, seed: int = 0, stop_checks: int = 0,
              save: Callable[[], Any] | None = None) -> tuple[dict[str, float], list[dict[str, Any]]]:
     """Aggregate metrics (mean of each, ``vln.metrics.summarize``) and records in split order.
@@ -46,7 +47,8 @@ def evaluate(policy: Any, benchmark: Any, split: str, *, num_envs: int = 1, dete
     records: list[dict[str, Any] | None] = [None] * total
     was_training = policy.training
     policy.eval()
-    envs = make_vector_env(benchmark, split, num_envs, seed=seed, shuffle=False)
+    envs = make_vector_env(benchmark, split, num_envs, seed=seed, shuffle=False,
+                           asynchronous=None if async_envs else False)
     successes, played = 0.0, 0
     try:
         with progress(total, f"eval {split}") as bar:

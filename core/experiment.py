@@ -168,6 +168,7 @@ def _run(cfg: DictConfig, run_dir: Path, logger: MultiLogger) -> dict[str, Any]:
         seed_everything(int(cfg.seed))
         aggregate, records = distributed.evaluate(evaluate, policy, benchmark, split,
                                                   num_envs=int(cfg.eval.num_envs),
+                                                  async_envs=bool(cfg.eval.async_envs),
                                                   deterministic=bool(cfg.eval.deterministic),
                                                   max_episodes=cfg.eval.get("max_episodes"), preemptible=True)
         results[split] = aggregate

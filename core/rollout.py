@@ -413,13 +413,19 @@ def _pad_rows(rows: Sequence[tuple[torch.Tensor, torch.Tensor]]) -> tuple[torch.
 
 def run_episodes(policy: Any, envs: gymnasium.vector.VectorEnv, quotas: Sequence[int], *, beta: float = 0.0,
                  deterministic: bool = False, generator: torch.Generator | None = None,
-                 seed: int | None = None, keep_obs: bool = True, keep_step_infos: bool = False
+                 seed: int | None = None, keep_obs: bool = True, keep_step_infos: bool = False,
+                 encode_obs: Callable[[dict[str, torch.Tensor]], dict[str, torch.Tensor]] | None = None
                  ) -> Iterator[tuple[int, int, Rollout]]:
     """Play ``quotas[i]`` episodes on sub-environment i; yield ``(i, k, episode)`` as each k-th ends.
 
     ``beta`` is the probability of executing the expert's action instead of the policy's (teacher
     forcing at 1, DAgger's mixture in between); at 1 the policy is not run at all. Policies with
     ``uses_expert = True`` (the oracle) get the expert action as observation key ``expert_action``.
+
+    ``encode_obs`` turns a step's batched observations into what the policy acts on and what the
+    episode records in their place: a frozen visual encoder's features, computed once per frame
+    rather than once to act and again to store. Where the policy does not run (beta = 1) the raw
+    observations are recorded, and a caller encodes whole episodes in larger batches.
     """
     N = envs.num_envs
     if len(quotas) != N:
@@ -459,6 +465,7 @@ def run_episodes(policy: Any, envs: gymnasium.vector.VectorEnv, quotas: Sequence
     pending = np.zeros(N, dtype=bool)  # NEXT_STEP: this sub-env resets (ignoring its action) next step
 
     while any(current[i] is not None or (pending[i] and remaining[i] > 0) for i in range(N)):
+        recorded = obs
         experts = torch.tensor([ep.expert if ep is not None else MISSING_EXPERT for ep in current],
                                dtype=torch.long, device=device)
         acting = torch.tensor([ep is not None for ep in current], device=device)
@@ -470,6 +477,10 @@ def run_episodes(policy: Any, envs: gymnasium.vector.VectorEnv, quotas: Sequence
             filler = next(r for r in rows if r is not None)
             instruction = _pad_rows([r if r is not None else filler for r in rows])
             obs_t = {k: torch.from_numpy(np.ascontiguousarray(v)).to(device) for k, v in obs.items()}
+            if encode_obs is not None:
+                with torch.no_grad():
+                    obs_t = encode_obs(obs_t)
+                recorded = {k: v.cpu().numpy() for k, v in obs_t.items()}
             if uses_expert:
                 obs_t[EXPERT_KEY] = experts
             with torch.no_grad():
@@ -502,7 +513,7 @@ def run_episodes(policy: Any, envs: gymnasium.vector.VectorEnv, quotas: Sequence
                 continue
             if ep is None:
                 continue
-            ep.record(obs, i, int(actions_np[i]), float(rewards[i]))
+            ep.record(recorded, i, int(actions_np[i]), float(rewards[i]))
             if not done[i]:
                 ep.info = infos[i]
                 continuing[i] = True

@@ -111,8 +111,10 @@ def test_evaluate_plays_every_episode_once_whatever_num_envs():
     policy = build_policy("cma")
     one, rec_one = evaluate(policy, benchmark, "val", num_envs=1)
     three, rec_three = evaluate(policy, benchmark, "val", num_envs=3)
+    in_process = evaluate(policy, benchmark, "val", num_envs=3, async_envs=False)
     assert [r["episode_id"] for r in rec_one] == [e.episode_id for e in benchmark.episodes("val")]
     assert rec_one == rec_three and one == three
+    assert in_process == (three, rec_three)
     assert set(one) == {"sr", "ne", "pl"}
     assert set(rec_one[0]) == {"episode_id", "instruction_id", "metrics", "path", "steps"}
     assert policy.training  # evaluation restores the mode it found

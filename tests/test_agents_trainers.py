@@ -205,6 +205,38 @@ def test_frozen_visual_features_are_stored_instead_of_images(tmp_path, frozen):
     assert not build_policy("cma").visual_frozen
 
 
+@pytest.mark.parametrize("async_envs", [True, False])
+def test_an_acting_round_runs_the_frozen_backbone_once_per_frame(tmp_path, async_envs):
+    """A DAgger round stores the features the policy acted on instead of encoding its frames again."""
+    from vln.plugins.trainers.imitation import collect_dataset
+    from vln.rollout import make_vector_env, run_episodes
+
+    benchmark = TinyNav(train=8)
+    policy = build_policy("cma", vision="backbone")
+    rows: list[int] = []
+    policy.visual_encoder.rgb.register_forward_hook(lambda module, args, out: rows.append(args[0].shape[0]))
+    cfg = OmegaConf.structured(DaggerConfig(num_envs=2, async_envs=async_envs))
+    episodes = collect_dataset(make_ctx(tmp_path, policy, benchmark), cfg, iteration=1, beta=0.5,
+                               num_episodes=6, description="collect", save=lambda: None)
+    assert set(rows) == {2}  # the two environments' frames of a step, never an episode's again
+    stored = [episodes[i].obs for i in range(len(episodes))]
+    assert all(set(obs) == {"visual_feats/rgb", "visual_feats/depth"} for obs in stored)
+
+    # The same round played on raw frames and encoded afterwards: the same episodes and features.
+    seed = 1  # collect_dataset's: the run's seed (0) * 1000 + the round
+    envs = make_vector_env(benchmark, benchmark.train_split, 2, seed=seed, shuffle=True, asynchronous=False)
+    generator = torch.Generator().manual_seed(seed)
+    raw = list(run_episodes(policy.eval(), envs, [3, 3], beta=0.5, generator=generator, seed=seed))
+    envs.close()
+    by_order = sorted(zip(stored, episodes.infos, strict=True), key=lambda e: str(e[1]["episode_id"]))
+    replayed = sorted(((policy.cache_visual(ep.obs), ep.infos[0]) for _, _, ep in raw),
+                      key=lambda e: str(e[1]["episode_id"]))
+    assert len(by_order) == len(replayed) == 6
+    for (features, _), (expected, _) in zip(by_order, replayed, strict=True):
+        for key, value in expected.items():
+            assert torch.allclose(features[key], value, atol=1e-6), key
+
+
 def test_progress_monitor_and_aux_tasks_add_to_the_loss(tmp_path):
     from vln.plugins.auxtasks.progress import factory as progress_factory
 

@@ -169,8 +169,7 @@ class RecurrentPolicy(nn.Module, ABC):
     @torch.no_grad()
     def cache_visual(self, obs: dict[str, Tensor], chunk: int = 256) -> dict[str, Tensor]:
         """(T, B, ...) obs with the images replaced by what the frozen encoder (part) computes."""
-        mode = self._cache_mode
-        if mode is None:
+        if self._cache_mode is None:
             return obs
         steps, batch = next(iter(obs.values())).shape[:2]
         flat = {k: v.flatten(0, 1) for k, v in obs.items()}
@@ -178,19 +177,26 @@ class RecurrentPolicy(nn.Module, ABC):
         was_training = self.training
         self.eval()  # the stored features must be the ones acting and evaluation compute
         for s in range(0, steps * batch, chunk):
-            piece = {k: v[s:s + chunk] for k, v in flat.items()}
-            if mode == "backbone":
-                features = self.visual_encoder.frozen_features(piece)
-            else:
-                out = self.visual_encoder(piece)
-                features = {f"{m}/{part}": out[m][i] for m in self.modalities
-                            for i, part in enumerate(("spatial", "pooled"))}
-            for name, value in features.items():
-                parts.setdefault(FEATURE_PREFIX + name, []).append(value)
+            for name, value in self.encode_frames({k: v[s:s + chunk] for k, v in flat.items()}).items():
+                parts.setdefault(name, []).append(value)
         self.train(was_training)
-        cached = {k: torch.cat(v).unflatten(0, (steps, batch)) for k, v in parts.items()}
+        return {k: torch.cat(v).unflatten(0, (steps, batch)) for k, v in parts.items()}
+
+    @torch.no_grad()
+    def encode_frames(self, obs: dict[str, Tensor]) -> dict[str, Tensor]:
+        """(N, ...) obs -> what ``cache_visual`` stores for them, in the mode the policy is in.
+
+        Acting calls it on every step's frames, already in eval mode: switching the mode of every
+        module of a pretrained backbone there and back costs as much as a fifth of the step.
+        """
+        if self._cache_mode == "backbone":
+            features = self.visual_encoder.frozen_features(obs)
+        else:
+            out = self.visual_encoder(obs)
+            features = {f"{m}/{part}": out[m][i] for m in self.modalities
+                        for i, part in enumerate(("spatial", "pooled"))}
         kept = {k: v for k, v in obs.items() if k not in self.modalities}
-        return {**kept, **cached}
+        return {**kept, **{FEATURE_PREFIX + name: value for name, value in features.items()}}
 
     # -- the Policy protocol ----------------------------------------------------------------------
 

@@ -22,7 +22,10 @@ class ImitationConfig:
     num_episodes: int = 0  # expert episodes to collect; 0 = every training episode once
     inflection_weight: float = 3.2  # R2R 3.2, RxR 1.9; 1.0 turns inflection weighting off
     grad_clip: float = 0.0  # max gradient norm; 0 = no clipping
-    num_envs: int = 1  # parallel environments for collection (async processes when > 1)
+    num_envs: int = 1  # environments stepped together for collection; the policy acts on them as a batch
+    # each in its own process (gymnasium AsyncVectorEnv); false: all in this one, which on a
+    # 2-core machine is faster for a frozen pretrained encoder (benchmarks/README.md, "Collection")
+    async_envs: bool = True
     keep_data: bool = False  # keep the collected episodes (<run_dir>/trainer_data) after training
 
 
@@ -41,6 +44,7 @@ class DaggerConfig:
     inflection_weight: float = 3.2
     grad_clip: float = 0.0
     num_envs: int = 1
+    async_envs: bool = True
     keep_data: bool = False
 
 

@@ -71,6 +71,9 @@ class RoomsConfig:
     sensor_height: float = 1.25
     min_depth: float = 0.0
     max_depth: float = 10.0
+    # loaded houses kept per process (~40 MB each): above the training houses, a shuffled round
+    # finds every house loaded rather than building its grid again (~0.4 s a reset)
+    scene_cache: int = 32
     train_split: str = "train"
     eval_splits: list[str] = field(default_factory=lambda: ["val_seen", "val_unseen"])
     data_dir: str | None = None  # default: the run's data_dir
@@ -116,6 +119,7 @@ def make_benchmark(cfg: Any, *, seed: int = 0, data_dir: Path | None = None, **_
         up_axis="y",
         expert_goal_radius=float(cfg.expert_goal_radius),
         use_box_renderer=True,
+        scene_cache=int(cfg.scene_cache),
     )
     return RoomsBenchmark(
         root, settings=settings, train_split=cfg.train_split, eval_splits=tuple(cfg.eval_splits)
