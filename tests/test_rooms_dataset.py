@@ -130,8 +130,10 @@ def test_instructions_name_the_goal_and_vary(tiny_dataset):  # noqa: F811
 def test_read_back_by_the_simulator_benchmark_and_expert_succeeds(tiny_dataset):  # noqa: F811
     """The sim's reader loads every split; its own expert finishes every val episode; STOP fails."""
     cfg = OmegaConf.structured(tiny_config())
+    cfg.scene_cache = 3
     bench = make_benchmark(cfg, seed=0, data_dir=tiny_dataset.parent)
     assert bench.name == "rooms" and bench.eval_splits == ("val_seen", "val_unseen")
+    assert bench.settings.scene_cache == 3
     assert bench.root == tiny_dataset and bench.summary["hash"] == tiny_dataset.name.split("-")[1]
     for split in SPLITS:
         assert len(bench.episodes(split)) == TINY[f"{split}_episodes"]
@@ -197,7 +199,7 @@ def test_a_killed_generation_leaves_no_dataset(tmp_path, monkeypatch):
 
 def test_hash_covers_generation_settings_only():
     base = spec_from_config(RoomsConfig())
-    assert spec_from_config(RoomsConfig(resolution=128, hfov=79.0)).digest() == base.digest()
+    assert spec_from_config(RoomsConfig(resolution=128, hfov=79.0, scene_cache=100)).digest() == base.digest()
     for change in ({"seed": 1}, {"train_episodes": 10}, {"max_path_length": 12.0}, {"agent_radius": 0.18}):
         assert spec_from_config(RoomsConfig(**change)).digest() != base.digest(), change
     assert dataset_dir(Path("/d"), base) == Path(f"/d/rooms-{base.digest()}")
