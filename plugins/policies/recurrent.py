@@ -186,8 +186,9 @@ class RecurrentPolicy(nn.Module, ABC):
     def encode_frames(self, obs: dict[str, Tensor]) -> dict[str, Tensor]:
         """(N, ...) obs -> what ``cache_visual`` stores for them, in the mode the policy is in.
 
-        Acting calls it on every step's frames, already in eval mode: switching the mode of every
-        module of a pretrained backbone there and back costs as much as a fifth of the step.
+        Acting calls it on every step's frames, already in eval mode: switching every module of a
+        pretrained backbone to eval and back at each step cost more than the second pass over the
+        frames that storing the acted-on features saves (benchmarks/README.md, "Collection").
         """
         if self._cache_mode == "backbone":
             features = self.visual_encoder.frozen_features(obs)

@@ -23,8 +23,8 @@ class ImitationConfig:
     inflection_weight: float = 3.2  # R2R 3.2, RxR 1.9; 1.0 turns inflection weighting off
     grad_clip: float = 0.0  # max gradient norm; 0 = no clipping
     num_envs: int = 1  # environments stepped together for collection; the policy acts on them as a batch
-    # each in its own process (gymnasium AsyncVectorEnv); false: all in this one, which on a
-    # 2-core machine is faster for a frozen pretrained encoder (benchmarks/README.md, "Collection")
+    # True: each environment in its own process (gymnasium AsyncVectorEnv); False: all in the
+    # trainer's, faster on 2 cores with a frozen pretrained encoder (benchmarks/README.md, "Collection")
     async_envs: bool = True
     keep_data: bool = False  # keep the collected episodes (<run_dir>/trainer_data) after training
 
