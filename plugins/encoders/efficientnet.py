@@ -89,7 +89,7 @@ class EfficientNetLite0(nn.Module):
             self._conv_head = nn.Conv2d(channels, 1280, 1, bias=False)
             self._bn1 = _bn(1280)
             self._fc = nn.Linear(1280, 1000)
-        # depthwise convolutions run faster on CPU in channels-last layout, with the same outputs
+        # channels-last throughout, the layout oneDNN's CPU convolutions compute in (same outputs)
         self.to(memory_format=torch.channels_last)
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:

@@ -195,8 +195,6 @@ def collect_dataset(ctx: TrainContext, cfg: Any, *, iteration: int, beta: float,
                            shuffle=True, asynchronous=None if cfg.async_envs else False)
     generator = torch.Generator().manual_seed(seed)
     frozen = bool(getattr(policy, "visual_frozen", False))
-    teacher = beta >= 1.0  # the policy does not act, so frames are encoded per episode, batched
-    encode = policy.encode_frames if frozen and not teacher else None
     buffer: list[Rollout] = []
     names: list[str] = []
 
@@ -211,8 +209,8 @@ def collect_dataset(ctx: TrainContext, cfg: Any, *, iteration: int, beta: float,
         with progress(num_episodes, description) as bar:
             for _, _, episode in run_episodes(policy, envs, spread(num_episodes, envs.num_envs), beta=beta,
                                               generator=generator, seed=seed,
-                                              encode_obs=encode):
-                if frozen and teacher:
+                                              encode_obs=policy.encode_frames if frozen else None):
+                if frozen and beta >= 1.0:  # the policy did not act: raw frames, encoded here in batches
                     cached = policy.cache_visual({k: v.to(ctx.device) for k, v in episode.obs.items()})
                     episode.obs = {k: v.cpu() for k, v in cached.items()}
                 buffer.append(episode)
