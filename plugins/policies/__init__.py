@@ -25,7 +25,7 @@ class Seq2SeqConfig:
     progress_monitor_alpha: float = 1.0
     ablate_instruction: bool = False  # zero the instruction (the "does language matter" control)
     # Environmental dropout as CMA's (below). Off: Seq2Seq sees only the pooled visual vector, and
-    # losing 0.4 of it took val_unseen SR from 0.153 to 0.107 (seed 0; README, Agents).
+    # losing 0.4 of it took val_unseen SR from 0.153 to 0.107 (seed 0; docs/agents.md).
     visual_dropout: float = 0.0
 
 
@@ -41,7 +41,7 @@ class CMAConfig:
     # Environmental dropout (Tan et al. 2019): while training, each episode loses the same share of
     # visual feature channels at every step, so it looks like a house not seen before. VLN-CE's
     # CMA has none (0.0, as the thesis rows set). On the embedded benchmark 0.4 gave val_unseen
-    # SR 0.200 against 0.182 and nDTW 0.492 against 0.476 (means of seeds 0-3; README, Agents).
+    # SR 0.200 against 0.182 and nDTW 0.492 against 0.476 (means of seeds 0-3; docs/agents.md).
     visual_dropout: float = 0.4
 
 

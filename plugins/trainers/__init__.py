@@ -39,7 +39,7 @@ class DaggerConfig:
     batch_size: int = 5
     # Adam. VLN-CE's 2.5e-4 (trainer=dagger_r2r) suits its frozen pretrained visual encoders; the
     # default run's from-scratch CNN at 1e-3 starts to use the instruction within the budget
-    # (val_unseen SR 0.25 vs 0.21, blanked 0.14: README, Agents).
+    # (val_unseen SR 0.25 vs 0.21, blanked 0.14: docs/agents.md).
     lr: float = 1e-3
     inflection_weight: float = 3.2
     grad_clip: float = 0.0
