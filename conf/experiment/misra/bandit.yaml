@@ -4,7 +4,7 @@
 # CPU start from a SUPERVISED run instead: checkpoint=<run>/checkpoints/best trainer.init_epochs=0
 # (the head is still re-drawn); a SUPERVISED run of the experiment's 2 whole passes is the paper's
 # 2-epoch start. CPU budget: 24 epochs of 400 episodes (~90 min on one core; the fifth round's
-# run, README "Blocks world"; the paper trains up to 1,000 epochs of 11,196), selection on 150 dev
+# run, docs/blocks.md; the paper trains up to 1,000 epochs of 11,196), selection on 150 dev
 # episodes after each (and once before the first, on the re-drawn head).
 defaults:
   - override /env: blocks
