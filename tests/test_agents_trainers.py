@@ -221,6 +221,7 @@ def test_an_acting_round_runs_the_frozen_backbone_once_per_frame(tmp_path, async
     assert set(rows) == {2}  # the two environments' frames of a step, never an episode's again
     stored = [episodes[i].obs for i in range(len(episodes))]
     assert all(set(obs) == {"visual_feats/rgb", "visual_feats/depth"} for obs in stored)
+    assert policy.cache_visual(stored[0]) is stored[0]  # encoded once, never again
 
     # The same round played on raw frames and encoded afterwards: the same episodes and features.
     seed = 1  # collect_dataset's: the run's seed (0) * 1000 + the round

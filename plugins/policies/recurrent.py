@@ -168,8 +168,13 @@ class RecurrentPolicy(nn.Module, ABC):
 
     @torch.no_grad()
     def cache_visual(self, obs: dict[str, Tensor], chunk: int = 256) -> dict[str, Tensor]:
-        """(T, B, ...) obs with the images replaced by what the frozen encoder (part) computes."""
-        if self._cache_mode is None:
+        """(T, B, ...) obs with the images replaced by what the frozen encoder (part) computes.
+
+        Obs that hold no image are returned as they are: an episode the policy acted on was
+        encoded frame by frame while it played (``encode_frames``), so whoever stores episodes
+        need not know which rounds those were.
+        """
+        if self._cache_mode is None or not any(m in obs for m in self.modalities):
             return obs
         steps, batch = next(iter(obs.values())).shape[:2]
         flat = {k: v.flatten(0, 1) for k, v in obs.items()}

@@ -210,7 +210,7 @@ def collect_dataset(ctx: TrainContext, cfg: Any, *, iteration: int, beta: float,
             for _, _, episode in run_episodes(policy, envs, spread(num_episodes, envs.num_envs), beta=beta,
                                               generator=generator, seed=seed,
                                               encode_obs=policy.encode_frames if frozen else None):
-                if frozen and beta >= 1.0:  # the policy did not act: raw frames, encoded here in batches
+                if frozen:  # the frames the policy did not act on, encoded here in batches
                     cached = policy.cache_visual({k: v.to(ctx.device) for k, v in episode.obs.items()})
                     episode.obs = {k: v.cpu() for k, v in cached.items()}
                 buffer.append(episode)
