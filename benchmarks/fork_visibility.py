@@ -42,6 +42,16 @@ def rooms_shown(box_room: np.ndarray, box_ids: np.ndarray) -> dict[int, float]:
     return dict(zip(rooms.tolist(), (counts / box_ids.size).tolist(), strict=True))
 
 
+def house_rooms(scene_path: str, cache: dict[str, tuple[Any, np.ndarray]]) -> tuple[Any, np.ndarray]:
+    """A generated scene's house and each of its boxes' room, read from its sidecar once."""
+    from vln.plugins.envs.rooms.house import House, load_sidecar
+
+    if scene_path not in cache:
+        house = House.from_sidecar(load_sidecar(Path(scene_path)))
+        cache[scene_path] = house, np.array([b.room for b in house.boxes])
+    return cache[scene_path]
+
+
 def next_room(grid: Any, house: Any, pos: np.ndarray, goal: np.ndarray) -> int:
     """The first room other than the current one along the shortest path (the goal's own room
     once the agent is in it)."""
@@ -112,7 +122,6 @@ def main() -> None:
 
     from train import build_benchmark, compose
 
-    from vln.plugins.envs.rooms.house import House, load_sidecar
     from vln.progress import progress
 
     env = build_benchmark(compose(args.overrides)).make_env(args.split)
@@ -121,15 +130,12 @@ def main() -> None:
     onsets = 0
     in_view = np.zeros(len(SHARES))  # partings where the next room fills at least each share
     seen = np.zeros(len(SHARES))
-    houses: dict[str, tuple[House, np.ndarray]] = {}  # scene -> the house and each box's room
+    houses: dict[str, tuple[Any, np.ndarray]] = {}
     with progress(count, "expert episodes") as bar:
         for _ in range(count):
             _, info = env.reset()
             ep, sim = env.episode, env.sim
-            if sim.scene.spec.path not in houses:
-                house = House.from_sidecar(load_sidecar(Path(sim.scene.spec.path)))
-                houses[sim.scene.spec.path] = house, np.array([b.room for b in house.boxes])
-            house, box_room = houses[sim.scene.spec.path]
+            house, box_room = house_rooms(sim.scene.spec.path, houses)
             start = np.asarray(ep.start_position, dtype=np.float64)
             others = other_goals(env, goals)
             before: dict[int, float] = {}  # room -> the largest share of a frame it filled so far

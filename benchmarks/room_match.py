@@ -46,9 +46,8 @@ def cell_shares(mask: np.ndarray) -> np.ndarray:
 def collect(benchmark: Any, split: str, count: int) -> dict[str, Any]:
     """Expert frames of the split's first ``count`` episodes, their goal-room cell shares, and for
     each episode its instruction and another goal's instruction of the same start."""
-    from fork_visibility import goals_by_start
+    from fork_visibility import goals_by_start, house_rooms
 
-    from vln.plugins.envs.rooms.house import House, load_sidecar
     from vln.progress import progress
 
     env = benchmark.make_env(split)
@@ -60,10 +59,7 @@ def collect(benchmark: Any, split: str, count: int) -> dict[str, Any]:
         for k in range(count):
             obs, info = env.reset()
             ep, sim = env.episode, env.sim
-            if sim.scene.spec.path not in houses:
-                house = House.from_sidecar(load_sidecar(Path(sim.scene.spec.path)))
-                houses[sim.scene.spec.path] = house, np.array([b.room for b in house.boxes])
-            house, box_room = houses[sim.scene.spec.path]
+            house, box_room = house_rooms(sim.scene.spec.path, houses)
             goal_room = int(house.room_at(np.asarray(ep.goal_position))[0])
             texts = goals[(ep.scene_id, tuple(ep.start_position))]
             others = [t for g, ts in texts.items() if g != tuple(ep.goal_position) for t in ts]
