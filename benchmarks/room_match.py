@@ -24,7 +24,6 @@ from __future__ import annotations
 
 import argparse
 import platform
-import re
 import sys
 import time
 from pathlib import Path
@@ -81,25 +80,26 @@ def collect(benchmark: Any, split: str, count: int) -> dict[str, Any]:
 
 
 def auc(score: Any, label: Any) -> float:
-    """Probability that a random positive scores above a random negative (ties count half)."""
-    import torch
+    """Probability that a random positive scores above a random negative (ties count half): the
+    Mann–Whitney U of the two groups over the number of pairs."""
+    from scipy.stats import mannwhitneyu
 
-    pos, neg = score[label], score[~label]
+    pos, neg = score[label].numpy(), score[~label].numpy()
     if len(pos) == 0 or len(neg) == 0:
         return float("nan")
-    ranks = torch.cat([pos, neg]).argsort().argsort().float()
-    return float((ranks[: len(pos)].sum() - len(pos) * (len(pos) - 1) / 2) / (len(pos) * len(neg)))
+    return float(mannwhitneyu(pos, neg).statistic / (len(pos) * len(neg)))
 
 
 def build_matcher(vocabulary: int, blank: bool) -> Any:
     import torch
     from torch import nn
 
+    from vln.plugins.encoders.visual import SimpleCNN
+
     class Matcher(nn.Module):
         def __init__(self, size: int = 64) -> None:
             super().__init__()
-            self.cnn = nn.Sequential(nn.Conv2d(3, 32, 8, 4), nn.ReLU(), nn.Conv2d(32, 64, 4, 2), nn.ReLU(),
-                                     nn.Conv2d(64, size, 3, 1), nn.ReLU())
+            self.cnn = SimpleCNN(3, (32, 64, size))
             self.position = nn.Parameter(torch.randn(GRID * GRID, size) * 0.1)
             self.embedding = nn.Embedding(vocabulary, 50, padding_idx=0)
             self.lstm = nn.LSTM(50, 64, batch_first=True, bidirectional=True)
@@ -110,8 +110,7 @@ def build_matcher(vocabulary: int, blank: bool) -> Any:
             self.scale = size ** -0.5
 
         def forward(self, rgb: torch.Tensor, tokens: torch.Tensor) -> torch.Tensor:
-            maps = self.cnn(rgb.permute(0, 3, 1, 2).float() / 255.0)
-            maps = nn.functional.adaptive_avg_pool2d(maps, GRID)
+            maps = nn.functional.adaptive_avg_pool2d(self.cnn(rgb.permute(0, 3, 1, 2).float() / 255.0), GRID)
             cells = maps.flatten(2).transpose(1, 2) + self.position
             states, _ = self.lstm(self.embedding(tokens))
             weights = (states @ self.query).masked_fill(tokens == 0, -1e9).softmax(-1)
@@ -136,24 +135,21 @@ def main() -> None:
 
     import torch
     import torch.nn.functional as F
+    from torch.nn.utils.rnn import pad_sequence
     from train import build_benchmark, compose
+
+    from vln.plugins.encoders.vocab import PAD_ID, Vocabulary
 
     torch.set_num_threads(1)
     benchmark = build_benchmark(compose(args.overrides))
     train = collect(benchmark, benchmark.train_split, args.train_episodes)
     val = collect(benchmark, "val_unseen", args.val_episodes)
 
-    def words(text: str) -> list[str]:
-        return re.findall(r"[a-z]+", text.lower())
-
-    vocabulary = {w: i + 2 for i, w in enumerate(sorted({w for t in train["own"] for w in words(t)}))}
+    vocabulary = Vocabulary.build(train["own"])  # the lstm encoder's: PAD 0, UNK 1
 
     def tokens(texts: list[str]) -> torch.Tensor:
-        ids = [[vocabulary.get(w, 1) for w in words(t)] for t in texts]
-        out = torch.zeros(len(ids), max(map(len, ids)), dtype=torch.long)
-        for i, row in enumerate(ids):
-            out[i, : len(row)] = torch.tensor(row)
-        return out
+        ids = vocabulary.encode(texts, max_length=512)
+        return pad_sequence([torch.tensor(row) for row in ids], batch_first=True, padding_value=PAD_ID)
 
     train_rgb, train_y = torch.from_numpy(train["rgb"]), torch.from_numpy(train["shares"])
     train_ep, train_tok = torch.from_numpy(train["episode"]), tokens(train["own"])
@@ -168,7 +164,7 @@ def main() -> None:
     print("|---|---:|---:|---:|---:|---:|")
     for blank in (False, True):
         torch.manual_seed(args.seed)
-        model = build_matcher(len(vocabulary) + 2, blank)
+        model = build_matcher(len(vocabulary), blank)
         optimizer = torch.optim.Adam(model.parameters(), 1e-3)
         rng = np.random.default_rng(args.seed)
         start = time.perf_counter()
@@ -183,10 +179,9 @@ def main() -> None:
                 optimizer.step()
             model.eval()
             with torch.no_grad():
-                own = torch.cat([model(val_rgb[i:i + 512], val_own[val_ep[i:i + 512]])
-                                 for i in range(0, len(val_y), 512)])
-                other = torch.cat([model(val_rgb[i:i + 512], val_other[val_ep[i:i + 512]])
-                                   for i in range(0, len(val_y), 512)])
+                own, other = (torch.cat([model(val_rgb[i:i + 512], words[val_ep[i:i + 512]])
+                                         for i in range(0, len(val_y), 512)])
+                              for words in (val_own, val_other))
             change = float((own.sigmoid() - other.sigmoid()).abs().mean())
             cells, frames = auc(own.flatten(), mostly.flatten()), auc(own.max(1).values, mostly.any(1))
             label = "blanked" if blank else "own"
