@@ -21,7 +21,7 @@ from train import build, compose
 
 
 def play(benchmark: object, split: str, episodes: int, tolerance: float) -> dict[str, float]:
-    env = benchmark.make_env(split)
+    env = benchmark.make_env(split).unwrapped
     actions: Counter[int] = Counter()
     inflections = steps = 0
     metrics: Counter[str] = Counter()

@@ -124,7 +124,7 @@ def main() -> None:
 
     from vln.progress import progress
 
-    env = build_benchmark(compose(args.overrides)).make_env(args.split)
+    env = build_benchmark(compose(args.overrides)).make_env(args.split).unwrapped
     goals = goals_by_start(env.episodes)
     count = min(args.episodes, len(env.episodes))
     onsets = 0

@@ -61,7 +61,7 @@ def main() -> None:
     benchmark, policy = build(compose(args.overrides))
     policy.load_state_dict(load_checkpoint(args.checkpoint)["policy"])
     policy.eval()
-    env = benchmark.make_env(args.split)
+    env = benchmark.make_env(args.split).unwrapped
     goals = goals_by_start(env.episodes)
     count = min(args.episodes, len(env.episodes))
     hits = {"own": 0, "other": 0, "habit": 0}

@@ -49,7 +49,7 @@ def collect(benchmark: Any, split: str, count: int) -> dict[str, Any]:
 
     from vln.progress import progress
 
-    env = benchmark.make_env(split)
+    env = benchmark.make_env(split).unwrapped
     goals = goals_by_start(env.episodes)
     count = min(count, len(env.episodes))
     houses: dict[str, tuple[Any, np.ndarray]] = {}

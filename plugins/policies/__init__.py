@@ -43,6 +43,10 @@ class CMAConfig:
     # CMA has none (0.0, as the thesis rows set). On the embedded benchmark 0.4 gave val_unseen
     # SR 0.200 against 0.182 and nDTW 0.492 against 0.476 (means of seeds 0-3; docs/agents.md).
     visual_dropout: float = 0.4
+    # Not VLN-CE's: a head that sees which room type each part of the frame shows and which type the
+    # goal's room is (room_head.py), learnt from the rooms benchmark's training labels; its per-cell
+    # product is a policy input. null: on where the benchmark gives room labels (env=rooms).
+    room_head: bool | None = None
 
 
 @dataclass

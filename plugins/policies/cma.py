@@ -8,6 +8,8 @@ Per step, as VLN-CE's CMANet:
      spatial features) -> attended visual features;
   4. [h¹_t, ã_t, attended visual, previous action] -> linear + ReLU -> a second GRU: h²_t, the
      belief the action head, the optional progress monitor and the aux tasks read.
+With ``room_head`` (not VLN-CE's; ``room_head.RoomHead``) the per-cell chance that the frame shows
+the goal's room type joins the inputs of the first GRU and of step 4.
 With aux tasks under ``aux_fusion=attention`` the per-task belief GRUs take the second GRU's place
 and their fused state is h²_t. Only the data flow is VLN-CE's; sizes are the config's.
 """
@@ -20,15 +22,18 @@ from typing import Any
 import torch
 from torch import Tensor, nn
 
+from vln.errors import UserError
 from vln.interfaces import PolicyOutput
 from vln.plugins.policies.recurrent import RecurrentPolicy, attend, run_gru
+from vln.plugins.policies.room_head import RoomHead
 
 
 class CMAPolicy(RecurrentPolicy):
     num_rnn_states = 2
 
     def __init__(self, cfg: Any, *, num_actions: int, instruction_encoder: nn.Module,
-                 visual_encoder: nn.Module, aux_cfg: Any) -> None:
+                 visual_encoder: nn.Module, aux_cfg: Any, room_types: Sequence[str] = (),
+                 room_grid: int = 0) -> None:
         super().__init__(num_actions=num_actions, instruction_encoder=instruction_encoder,
                          visual_encoder=visual_encoder, ablate_instruction=cfg.ablate_instruction,
                          visual_dropout=cfg.visual_dropout)
@@ -44,14 +49,22 @@ class CMAPolicy(RecurrentPolicy):
         self.visual_kv = nn.ModuleDict({m: nn.Linear(visual_encoder.output_sizes[m], half + vsize)
                                         for m in self.modalities})
         self.visual_size = vsize * len(self.modalities)
+        self.room_head = None
+        if cfg.room_head or (cfg.room_head is None and room_types and "rgb" in self.modalities):
+            if not room_types or "rgb" not in self.modalities:
+                raise UserError("policy.room_head=true needs RGB and room labels on the training split "
+                                "(env=rooms, env.room_labels > 0); set policy.room_head=false otherwise")
+            self.room_head = RoomHead(text_size, len(room_types), room_grid)
+            self.raw_obs = ("rgb",)
+        goal_cells = self.room_head.num_cells if self.room_head is not None else 0
         self.prev_action_embedding = nn.Embedding(num_actions + 1, int(cfg.prev_action_size))
-        self.gru = nn.GRU(self.visual_size + int(cfg.prev_action_size), hidden)
+        self.gru = nn.GRU(self.visual_size + int(cfg.prev_action_size) + goal_cells, hidden)
         self.state_q = nn.Linear(hidden, half)
         self.text_k = nn.Linear(text_size, half)
         self.text_q = nn.Linear(text_size, half)
         self.scale = half ** -0.5
         self._half = half
-        compress_in = hidden + text_size + self.visual_size + int(cfg.prev_action_size)
+        compress_in = hidden + text_size + self.visual_size + int(cfg.prev_action_size) + goal_cells
         self.compress = nn.Sequential(nn.Linear(compress_in, hidden), nn.ReLU())
         self._build_fusion(aux_cfg, input_size=hidden, hidden_size=hidden, key_size=self.visual_size)
         self.second_gru = nn.GRU(hidden, hidden) if self.fusion is None else None
@@ -78,7 +91,12 @@ class CMAPolicy(RecurrentPolicy):
         embedded = torch.cat([self.visual_linear[m](visual[m][1]) for m in self.modalities], -1)
         prev = self.prev_action_embedding((prev_action + 1) * not_done.long())
         new_state: dict[str, Any] = {"rnn": []}
-        h1, last = run_gru(self.gru, torch.cat([embedded, prev], -1), state["rnn"][:, 0], not_done)
+        extras: dict[str, Any] = {}
+        goal = []
+        if self.room_head is not None:
+            extras.update(self.room_head(obs["rgb"], text, text_mask, valid))
+            goal = [extras["p_goal"]]
+        h1, last = run_gru(self.gru, torch.cat([embedded, prev, *goal], -1), state["rnn"][:, 0], not_done)
         new_state["rnn"].append(last)
 
         attended_text = attend(self.state_q(h1), self.text_k(text), text, text_mask, self.scale)
@@ -88,16 +106,24 @@ class CMAPolicy(RecurrentPolicy):
             keys, values = self.visual_kv[m](visual[m][0]).split([self._half, self.visual_kv[m].out_features
                                                                   - self._half], -1)
             attended_visual.append(attend(query, keys, values, None, self.scale))
-        x = self.compress(torch.cat([h1, attended_text, *attended_visual, prev], -1))
+        x = self.compress(torch.cat([h1, attended_text, *attended_visual, prev, *goal], -1))
 
-        extras: dict[str, Any] = {}
         belief = self._belief(self.second_gru, x, embedded, state, not_done, valid, new_state, extras)
         if self.progress_monitor is not None:
             extras["progress"] = torch.tanh(self.progress_monitor(belief)).squeeze(-1)
         return PolicyOutput(self.action_head(belief), self._stack_state(new_state), belief, embedded, extras)
 
+    def supervised_losses(self, extras: dict[str, Tensor], obs: dict[str, Tensor], valid: Tensor
+                          ) -> dict[str, Tensor]:
+        if self.room_head is None or "room_types" not in obs:
+            return {}
+        return self.room_head.losses(extras["room_types"][valid], extras["goal_type"],
+                                     obs["room_types"][valid], obs["goal_type"][0])
+
 
 def factory(cfg: Any, *, benchmark: Any, instruction_encoder: nn.Module, visual_encoder: nn.Module,
             aux_cfg: Any = None, **_: Any) -> CMAPolicy:
     return CMAPolicy(cfg, num_actions=len(benchmark.action_names), instruction_encoder=instruction_encoder,
-                     visual_encoder=visual_encoder, aux_cfg=aux_cfg)
+                     visual_encoder=visual_encoder, aux_cfg=aux_cfg,
+                     room_types=getattr(benchmark, "room_types", ()),
+                     room_grid=getattr(benchmark, "room_label_grid", 0))

@@ -78,6 +78,7 @@ class RecurrentPolicy(nn.Module, ABC):
     """
 
     uses_expert = False
+    raw_obs: tuple[str, ...] = ()  # images a frozen-feature cache keeps beside the features
     num_rnn_states: int
     hidden_size: int
 
@@ -174,7 +175,8 @@ class RecurrentPolicy(nn.Module, ABC):
         encoded frame by frame while it played (``encode_frames``), so whoever stores episodes
         need not know which rounds those were.
         """
-        if self._cache_mode is None or not any(m in obs for m in self.modalities):
+        if (self._cache_mode is None or not any(m in obs for m in self.modalities)
+                or any(k.startswith(FEATURE_PREFIX) for k in obs)):
             return obs
         steps, batch = next(iter(obs.values())).shape[:2]
         flat = {k: v.flatten(0, 1) for k, v in obs.items()}
@@ -201,7 +203,7 @@ class RecurrentPolicy(nn.Module, ABC):
             out = self.visual_encoder(obs)
             features = {f"{m}/{part}": out[m][i] for m in self.modalities
                         for i, part in enumerate(("spatial", "pooled"))}
-        kept = {k: v for k, v in obs.items() if k not in self.modalities}
+        kept = {k: v for k, v in obs.items() if k not in self.modalities or k in self.raw_obs}
         return {**kept, **{FEATURE_PREFIX + name: value for name, value in features.items()}}
 
     # -- the Policy protocol ----------------------------------------------------------------------
@@ -252,6 +254,11 @@ class RecurrentPolicy(nn.Module, ABC):
     @staticmethod
     def _stack_state(new_state: dict[str, Any]) -> dict[str, Tensor]:
         return {**new_state, "rnn": torch.stack(new_state["rnn"], 1)}
+
+    def supervised_losses(self, extras: dict[str, Tensor], obs: dict[str, Tensor], valid: Tensor
+                          ) -> dict[str, Tensor]:
+        """Losses of the policy's own heads against labels the training obs carry, if any."""
+        return {}
 
     @abstractmethod
     def _forward(self, obs: dict[str, Tensor], instruction: tuple[Tensor, Tensor], state: dict[str, Tensor],

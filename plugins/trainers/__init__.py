@@ -27,6 +27,9 @@ class ImitationConfig:
     # trainer's, faster on 2 cores with a frozen pretrained encoder (benchmarks/README.md, "Collection")
     async_envs: bool = True
     keep_data: bool = False  # keep the collected episodes (<run_dir>/trainer_data) after training
+    # updates of the policy's room head alone (policy.room_head) on 64 frames of the first
+    # collected episodes each, before the first epoch; 0: none
+    room_head_pretrain: int = 1000
 
 
 @dataclass
@@ -46,6 +49,7 @@ class DaggerConfig:
     num_envs: int = 1
     async_envs: bool = True
     keep_data: bool = False
+    room_head_pretrain: int = 1000  # as imitation's, on the first round's episodes
 
 
 def _il_trainer(module: str) -> Callable[..., Any]:

@@ -50,6 +50,8 @@ class DaggerTrainer:
                                              description=f"dagger it {it}: collect (beta={beta:.3f})",
                                              save=learner.save)
             data.add(round_episodes)
+            if it == 0:
+                learner.pretrain_room_head(data)
             if it < iteration:
                 continue  # a resumed run reloading the rounds it has already trained on
             logs = {**episode_summary(round_episodes, "collect"), "dagger/beta": beta,

@@ -340,6 +340,9 @@ class Learner:
                                             fusion_entropy_coef=self.entropy_coef)
         total = total + aux_total
         logs.update(aux_logs)
+        for name, loss in policy.supervised_losses(out.extras, batch.obs, batch.valid).items():
+            total = total + loss
+            logs[f"loss/{name}"] = float(loss.detach())
         if not bool(torch.isfinite(total)):
             latest = self.ctx.checkpoints.latest()
             where = f"iteration {self.position['iteration']}, epoch {self.position['epoch']}"
@@ -354,6 +357,24 @@ class Learner:
         self.optimizer.step()
         logs["loss/total"] = float(total.detach())
         return logs
+
+    def pretrain_room_head(self, episodes: Sequence[Rollout]) -> None:
+        """Fit the policy's room head alone first (``room_head.pretrain``), in a run's first round
+        only: a resumed run has it in its weights, or starts it again from the same state."""
+        updates = int(self.cfg.get("room_head_pretrain", 0))
+        if (updates <= 0 or getattr(self.policy, "room_head", None) is None
+                or self.position != {"iteration": 0, "epoch": 0, "batch": 0}):
+            return
+        if "room_types" not in episodes[0].obs:
+            raise UserError("trainer.room_head_pretrain: the training episodes carry no room labels "
+                            "(env.room_labels=0); set trainer.room_head_pretrain=0 or policy.room_head=false")
+        from vln.plugins.policies.room_head import pretrain
+
+        self.policy.train()
+        with progress(updates, f"{self.name}: room head pretraining") as bar:
+            loss = pretrain(self.policy, episodes, self.optimizer, updates=updates, frames=64,
+                            seed=int(self.ctx.seed), bar=bar, sync=distributed.world() > 1)
+        self.ctx.logger.log_metrics(self.step, {"pretrain/room_head": loss})
 
     def train_epochs(self, episodes: Sequence[Rollout], *, iteration: int, start_epoch: int, epochs: int,
                      extra_logs: dict[str, float] | None = None) -> None:
@@ -417,6 +438,7 @@ class ImitationTrainer:
         count = int(cfg.num_episodes) or len(ctx.benchmark.episodes(ctx.benchmark.train_split))
         episodes = collect_dataset(ctx, cfg, iteration=0, beta=1.0, num_episodes=count,
                                    description="teacher forcing: expert episodes", save=learner.save)
+        learner.pretrain_room_head(episodes)
         learner.train_epochs(episodes, iteration=0, start_epoch=learner.position["epoch"],
                              epochs=int(cfg.epochs), extra_logs=episode_summary(episodes, "collect"))
         learner.finish()

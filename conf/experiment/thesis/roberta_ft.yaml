@@ -23,6 +23,7 @@ policy:
   instruction_hidden_size: ${profile.cma.instruction_hidden_size}
   visual_size: ${profile.cma.visual_size}
   visual_dropout: ${profile.cma.visual_dropout}
+  room_head: ${profile.cma.room_head}
 trainer:
   num_episodes: ${profile.trainer.num_episodes}
   epochs: ${profile.trainer.epochs}

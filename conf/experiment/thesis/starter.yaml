@@ -21,3 +21,4 @@ policy:
   instruction_hidden_size: ${profile.cma.instruction_hidden_size}
   visual_size: ${profile.cma.visual_size}
   visual_dropout: ${profile.cma.visual_dropout}
+  room_head: ${profile.cma.room_head}

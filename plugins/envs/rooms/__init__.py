@@ -16,7 +16,8 @@ Public API:
 
 Modules: ``house`` (floor plans, furniture, ``.glb`` + sidecar), ``language`` (instructions),
 ``sampling`` (starts, goals, paths, expert), ``dataset`` (splits, dataset folder), ``benchmark``
-(``RoomsBenchmark``). This module imports none of them at import time, nor numpy or torch:
+(``RoomsBenchmark``), ``labels`` (room-type labels on the training split's frames). This module
+imports none of them at import time, nor numpy or torch:
 ``vln --help`` stays fast.
 """
 
@@ -74,6 +75,9 @@ class RoomsConfig:
     # loaded houses kept per process (~40 MB each): above the training houses, a shuffled round
     # finds every house loaded rather than building its grid again (~0.4 s a reset)
     scene_cache: int = 32
+    # grid of room-type labels on the training split's frames (``labels.RoomLabels``), what the
+    # CMA policy's room head learns from; 0: none
+    room_labels: int = 4
     train_split: str = "train"
     eval_splits: list[str] = field(default_factory=lambda: ["val_seen", "val_unseen"])
     data_dir: str | None = None  # default: the run's data_dir
@@ -122,7 +126,8 @@ def make_benchmark(cfg: Any, *, seed: int = 0, data_dir: Path | None = None, **_
         scene_cache=int(cfg.scene_cache),
     )
     return RoomsBenchmark(
-        root, settings=settings, train_split=cfg.train_split, eval_splits=tuple(cfg.eval_splits)
+        root, settings=settings, train_split=cfg.train_split, eval_splits=tuple(cfg.eval_splits),
+        room_label_grid=int(cfg.room_labels),
     )
 
 

@@ -34,7 +34,7 @@ import numpy as np
 
 from vln.errors import UserError
 
-FORMAT_VERSION = 9
+FORMAT_VERSION = 10
 SPLITS = ("train", "val_seen", "val_unseen", "test")
 _SPLIT_CODE = {"train": 1, "val_seen": 2, "val_unseen": 3, "test": 4}
 

@@ -47,19 +47,23 @@ COLORS: dict[str, Color] = {
     "teal": (20, 150, 150),
 }
 
-# (floor, wall) colour of each room type: distinct enough that a 64x64 frame shows which room it is.
+# (floor, wall) colour of each room type. Walls take one hue per type, far apart: with pastel
+# off-whites five of the ten types differed by less than the per-room jitter (kitchen and living
+# room by 10 of 255), so a 64x64 frame could not say which room it showed (docs/agents.md).
 ROOM_STYLE: dict[str, tuple[Color, Color]] = {
-    "kitchen": ((205, 205, 195), (240, 232, 195)),
-    "bedroom": ((150, 108, 70), (195, 212, 238)),
-    "bathroom": ((222, 236, 242), (160, 210, 215)),
-    "living room": ((172, 128, 88), (242, 222, 196)),
-    "hallway": ((138, 138, 140), (222, 222, 222)),
-    "office": ((105, 98, 92), (205, 230, 198)),
-    "dining room": ((160, 88, 60), (240, 210, 210)),
-    "laundry room": ((188, 190, 205), (228, 228, 248)),
-    "library": ((98, 60, 40), (222, 198, 158)),
-    "playroom": ((118, 160, 205), (250, 240, 165)),
+    "kitchen": ((205, 205, 195), (235, 200, 80)),
+    "bedroom": ((150, 108, 70), (110, 150, 230)),
+    "bathroom": ((222, 236, 242), (80, 200, 200)),
+    "living room": ((172, 128, 88), (230, 140, 70)),
+    "hallway": ((138, 138, 140), (200, 200, 200)),
+    "office": ((105, 98, 92), (110, 190, 100)),
+    "dining room": ((160, 88, 60), (200, 80, 90)),
+    "laundry room": ((188, 190, 205), (170, 120, 220)),
+    "library": ((98, 60, 40), (140, 95, 60)),
+    "playroom": ((118, 160, 205), (235, 120, 190)),
 }
+# Room types in a fixed order: the class ids of the room labels (``labels.RoomLabels``).
+ROOM_TYPES: tuple[str, ...] = tuple(sorted(ROOM_STYLE))
 CEILING_COLOR: Color = (245, 245, 245)
 WOOD: Color = (110, 72, 42)
 METAL: Color = (150, 150, 155)

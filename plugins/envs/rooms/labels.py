@@ -1,0 +1,63 @@
+"""``RoomLabels``: which room type each part of the RGB frame shows, as extra observations.
+
+The training split's environments carry them so that a policy can learn to see room types (the
+CMA policy's ``room_head``), which is what the instructions' last words name: "... stop by the
+red lamp in the kitchen". Evaluation splits never carry them. They are what a semantic camera
+gives: the box renderer says which box each pixel shows, and every box of a generated house
+belongs to one room. Two keys are added:
+
+- ``room_types`` (grid, grid, len(ROOM_TYPES) + 1): per cell of a grid over the frame, the share
+  of its pixels showing each room type, the last class for the ceiling and what shows no box;
+- ``goal_type`` (): the ``ROOM_TYPES`` index of the room the goal stands in.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Any
+
+import gymnasium
+import numpy as np
+from gymnasium import spaces
+
+from vln.errors import UserError
+from vln.plugins.envs.rooms.house import ROOM_TYPES, House, load_sidecar
+
+NUM_CLASSES = len(ROOM_TYPES) + 1
+
+
+class RoomLabels(gymnasium.ObservationWrapper):
+    def __init__(self, env: gymnasium.Env, grid: int) -> None:
+        super().__init__(env)
+        height, width = env.observation_space["rgb"].shape[:2]
+        if grid < 1 or height % grid or width % grid:
+            raise UserError(f"env.room_label_grid={grid} must divide the {height}x{width} frame")
+        self.grid = grid
+        self.observation_space = spaces.Dict({
+            **env.observation_space.spaces,
+            "room_types": spaces.Box(0.0, 1.0, (grid, grid, NUM_CLASSES), np.float32),
+            "goal_type": spaces.Discrete(len(ROOM_TYPES)),
+        })
+        # per scene path: (house, room of each box, type of each room with "other" appended last)
+        self._houses: dict[str, tuple[House, np.ndarray, np.ndarray]] = {}
+
+    def _house(self, path: str) -> tuple[House, np.ndarray, np.ndarray]:
+        if path not in self._houses:
+            house = House.from_sidecar(load_sidecar(Path(path)))
+            room_type = np.array([ROOM_TYPES.index(r.type) for r in house.rooms] + [len(ROOM_TYPES)])
+            self._houses[path] = house, np.array([b.room for b in house.boxes]), room_type
+        return self._houses[path]
+
+    def observation(self, observation: dict[str, Any]) -> dict[str, Any]:
+        sim = self.env.unwrapped.sim
+        house, box_room, room_type = self._house(str(sim.scene.spec.path))
+        if sim.scene.renderer.box is None:
+            raise UserError(f"room labels need the box renderer, which scene {sim.scene.spec.path} lacks")
+        ids = sim.scene.renderer.box.box_ids(sim.eye, sim.state.heading, sim.sensors.rgb_camera)
+        pixel_type = room_type[np.where(ids >= 0, box_room[np.maximum(ids, 0)], -1)]
+        h, w = pixel_type.shape
+        g = self.grid
+        onehot = np.eye(NUM_CLASSES, dtype=np.float32)[pixel_type]
+        shares = onehot.reshape(g, h // g, g, w // g, NUM_CLASSES).mean((1, 3))
+        goal_room = int(house.room_at(self.env.unwrapped.goal)[0])
+        return {**observation, "room_types": shares, "goal_type": np.int64(room_type[goal_room])}

@@ -1,0 +1,119 @@
+"""``RoomHead``: where, in the RGB frame, is a room of the type the instruction's goal stands in?
+
+The rooms benchmark names the goal by its object and room ("... stop by the red lamp in the
+kitchen") and each start has several goals in other rooms, so an agent that cannot tell which room
+in view its words name walks to one of them at random. Learnt only from the policy's action loss,
+that grounding stayed at chance (docs/agents.md, "The goal room in view"). The head splits it into
+two problems, each with a dense label the training split's environments carry
+(``vln.plugins.envs.rooms.labels``):
+
+- a small CNN of its own classifies each cell of a grid over the frame into a room type (or
+  "other": ceiling, nothing), trained against the share of the cell's pixels of each type;
+- the instruction's BiLSTM states, pooled by a learnt query, classify the goal room's type.
+
+Their product, ``p_goal`` (T, B, cells) = Σ_type P(cell shows type) · P(goal type), is what the
+policy reads. Evaluation never sees a label: the head predicts both parts.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+import torch
+import torch.nn.functional as F
+from torch import Tensor, nn
+
+from vln.plugins.encoders.visual import SimpleCNN
+
+
+class RoomHead(nn.Module):
+    def __init__(self, text_size: int, num_types: int, grid: int, channels: int = 64) -> None:
+        super().__init__()
+        self.num_types, self.grid = int(num_types), int(grid)
+        self.cnn = SimpleCNN(3, (32, channels, channels))
+        self.position = nn.Parameter(torch.randn(grid * grid, channels) * 0.1)
+        self.cell_type = nn.Sequential(nn.Linear(channels, channels), nn.ReLU(),
+                                       nn.Linear(channels, num_types + 1))
+        self.query = nn.Parameter(torch.randn(text_size) * 0.1)
+        self.goal_type = nn.Linear(text_size, num_types)
+
+    @property
+    def num_cells(self) -> int:
+        return self.grid * self.grid
+
+    def cells(self, rgb: Tensor) -> Tensor:
+        """(N, H, W, 3) uint8 frames -> (N, cells, num_types + 1) room-type logits."""
+        x = self.cnn(rgb.permute(0, 3, 1, 2).float() / 255.0)
+        x = F.adaptive_avg_pool2d(x, self.grid).flatten(2).transpose(1, 2) + self.position
+        return self.cell_type(x)
+
+    def goal(self, text: Tensor, text_mask: Tensor) -> Tensor:
+        """(B, L, D) instruction states -> (B, num_types) logits of the goal room's type."""
+        weights = (text @ self.query).masked_fill(~text_mask, -1e9).softmax(-1)
+        return self.goal_type((weights.unsqueeze(-1) * text).sum(1))
+
+    def forward(self, rgb: Tensor, text: Tensor, text_mask: Tensor, valid: Tensor | None
+                ) -> dict[str, Tensor]:
+        """(T, B, H, W, 3) frames -> ``room_types`` (T, B, cells, K + 1) and ``goal_type`` (B, K)
+        logits, and ``p_goal`` (T, B, cells). Padded steps (``valid`` False) are left zero."""
+        steps, batch = rgb.shape[:2]
+        if valid is None:
+            cell_logits = self.cells(rgb.flatten(0, 1)).unflatten(0, (steps, batch))
+        else:
+            real = self.cells(rgb[valid])
+            cell_logits = real.new_zeros(steps, batch, *real.shape[1:])
+            cell_logits[valid] = real
+        goal_logits = self.goal(text, text_mask)
+        shown = cell_logits.softmax(-1)[..., :self.num_types]
+        p_goal = (shown * goal_logits.softmax(-1)[None, :, None]).sum(-1)
+        return {"room_types": cell_logits, "goal_type": goal_logits, "p_goal": p_goal}
+
+    @staticmethod
+    def losses(cell_logits: Tensor, goal_logits: Tensor, room_types: Tensor, goal_type: Tensor
+               ) -> dict[str, Tensor]:
+        """Cross-entropy of the (n, cells, K + 1) cell logits against the (n, g, g, K + 1) label
+        shares, and of the (B, K) goal logits against the (B,) goal room types."""
+        target = room_types.flatten(1, 2).to(cell_logits.dtype)
+        cells = -(target * cell_logits.log_softmax(-1)).sum(-1).mean()
+        return {"room_types": cells, "goal_type": F.cross_entropy(goal_logits, goal_type.long())}
+
+
+def pretrain(policy: Any, episodes: Any, optimizer: torch.optim.Optimizer, *, updates: int, frames: int,
+             seed: int, bar: Any = None, sync: bool = False) -> float:
+    """Train the room head alone on random labelled frames of ``episodes`` (an indexable of
+    ``Rollout`` s); returns the last loss. ``sync``: average the gradients over the processes of
+    a distributed run, as DDP would, so that every rank keeps the same weights.
+
+    Learnt alongside the policy from the first update, the head's noise is what the policy learns
+    to read. Fitted first on the first round's frames (which the expert acted), its cell AUC on
+    unseen houses rose from 0.73 to 0.87 (docs/agents.md).
+    """
+    from vln.rollout import Rollout
+
+    head: RoomHead = policy.room_head
+    rng = np.random.default_rng(seed)
+    loss = torch.zeros(())
+    for _ in range(updates):
+        batch = Rollout.cat([episodes[int(i)] for i in rng.choice(len(episodes), size=min(8, len(episodes)),
+                                                                  replace=False)])
+        t, b = batch.valid.nonzero(as_tuple=True)
+        pick = torch.from_numpy(rng.choice(len(t), size=min(frames, len(t)), replace=False))
+        t, b = t[pick], b[pick]
+        text, mask = policy.encode_instruction(batch.instructions)
+        parts = head.losses(head.cells(batch.obs["rgb"][t, b]), head.goal(text, mask),
+                            batch.obs["room_types"][t, b], batch.obs["goal_type"][0])
+        loss = parts["room_types"] + parts["goal_type"]
+        optimizer.zero_grad(set_to_none=True)
+        loss.backward()
+        if sync:
+            for group in optimizer.param_groups:
+                for param in group["params"]:
+                    if param.grad is not None:
+                        torch.distributed.all_reduce(param.grad)
+                        param.grad /= torch.distributed.get_world_size()
+        optimizer.step()
+        if bar is not None:
+            bar.advance()
+            bar.set(loss=float(loss.detach()))
+    return float(loss.detach())

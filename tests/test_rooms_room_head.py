@@ -1,0 +1,102 @@
+"""Room labels on the training split and the CMA room head that learns from them."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import torch
+from omegaconf import OmegaConf
+from rooms_helpers import tiny_config, tiny_dataset  # noqa: F401  (fixture)
+
+from vln.errors import UserError
+from vln.plugins.envs.rooms import make_benchmark
+from vln.plugins.envs.rooms.house import ROOM_STYLE, ROOM_TYPES, House, load_sidecar
+from vln.plugins.policies import CMAConfig
+from vln.plugins.policies.cma import factory as cma_factory
+from vln.plugins.policies.room_head import pretrain
+from vln.rollout import collect, make_vector_env
+
+
+def _bench(dataset, **overrides):
+    return make_benchmark(OmegaConf.structured(tiny_config(**overrides)), data_dir=dataset.parent)
+
+
+def _policy(bench, **overrides):
+    from vln.plugins.encoders import CNNVisualConfig, LSTMEncoderConfig
+    from vln.plugins.encoders.rnn import build_lstm
+    from vln.plugins.encoders.visual import build_cnn
+
+    torch.manual_seed(0)
+    cfg = OmegaConf.structured(CMAConfig(hidden_size=32, instruction_hidden_size=16, visual_size=16,
+                                         **overrides))
+    words = build_lstm(OmegaConf.structured(LSTMEncoderConfig(hidden_size=16)), benchmark=bench)
+    vision = build_cnn(OmegaConf.structured(CNNVisualConfig(channels=[8, 8, 8], rgb_size=16, depth_size=16)))
+    return cma_factory(cfg, benchmark=bench, instruction_encoder=words, visual_encoder=vision,
+                       aux_cfg=OmegaConf.create({"tasks": {}, "fusion": "attention"}))
+
+
+def test_room_walls_differ_in_more_than_the_jitter():
+    """Each room type's walls differ from every other's by more than the ±10 per-room jitter, so
+    a frame shows which type of room it is (the off-white walls of dataset version 9 did not)."""
+    walls = np.array([wall for _, wall in ROOM_STYLE.values()])
+    gaps = np.abs(walls[:, None] - walls[None]).max(-1)[~np.eye(len(walls), dtype=bool)]
+    assert gaps.min() > 40
+
+
+def test_training_frames_carry_room_labels_evaluation_frames_do_not(tiny_dataset):  # noqa: F811
+    bench = _bench(tiny_dataset)
+    assert bench.room_types == ROOM_TYPES and _bench(tiny_dataset, room_labels=0).room_types == ()
+    assert "room_types" not in bench.make_env("val_unseen").reset(seed=0)[0]
+    env = bench.make_env("train")
+    floor_hits = []
+    for _ in range(12):
+        obs, _ = env.reset()
+        assert obs["room_types"].shape == (4, 4, len(ROOM_TYPES) + 1)
+        assert np.allclose(obs["room_types"].sum(-1), 1.0)
+        inner = env.unwrapped
+        house = House.from_sidecar(load_sidecar(inner.sim.scene.spec.path))
+        assert obs["goal_type"] == ROOM_TYPES.index(house.rooms[house.room_at(inner.goal)[0]].type)
+        # the bottom row of cells shows the floor just ahead: the room the agent stands in
+        here = ROOM_TYPES.index(house.rooms[house.room_at(inner.sim.state.position)[0]].type)
+        floor_hits.append(obs["room_types"][-1, :, here].mean())
+    assert np.mean(floor_hits) > 0.8
+
+
+def test_room_head_is_on_where_labels_are_and_asked_for_otherwise(tiny_dataset):  # noqa: F811
+    assert _policy(_bench(tiny_dataset)).room_head is not None
+    assert _policy(_bench(tiny_dataset, room_labels=0)).room_head is None
+    assert _policy(_bench(tiny_dataset), room_head=False).room_head is None
+    with pytest.raises(UserError, match="policy.room_head=true needs RGB and room labels"):
+        _policy(_bench(tiny_dataset, room_labels=0), room_head=True)
+
+
+def test_room_head_learns_the_labels_and_the_policy_reads_it(tiny_dataset):  # noqa: F811
+    bench = _bench(tiny_dataset, resolution=36)
+    policy = _policy(bench)
+    envs = make_vector_env(bench, "train", 1, seed=0)
+    try:
+        episodes = [collect(policy, envs, 2, beta=1.0, generator=torch.Generator().manual_seed(i), seed=i)
+                    for i in range(4)]
+    finally:
+        envs.close()
+    batch = episodes[0]
+    instruction = policy.encode_instruction(batch.instructions)
+    out = policy.sequence(batch.obs, instruction, batch.prev_actions(), batch.not_done, valid=batch.valid)
+    p_goal = out.extras["p_goal"]
+    assert p_goal.shape == (*batch.valid.shape, 16) and bool(((p_goal >= 0) & (p_goal <= 1)).all())
+    losses = policy.supervised_losses(out.extras, batch.obs, batch.valid)
+    assert set(losses) == {"room_types", "goal_type"}
+    assert all(bool(torch.isfinite(v)) for v in losses.values())
+    before = sum(float(v.detach()) for v in losses.values())
+    optimizer = torch.optim.Adam(policy.parameters(), lr=3e-3)
+    pretrain(policy, episodes, optimizer, updates=60, frames=32, seed=0)
+    with torch.no_grad():
+        out = policy.sequence(batch.obs, instruction, batch.prev_actions(), batch.not_done, valid=batch.valid)
+        after = sum(float(v) for v in policy.supervised_losses(out.extras, batch.obs, batch.valid).values())
+    assert after < 0.7 * before
+    # the action logits depend on what the head says
+    policy.room_head.goal_type.bias.data += torch.linspace(-5, 5, len(ROOM_TYPES))
+    with torch.no_grad():
+        moved = policy.sequence(batch.obs, instruction, batch.prev_actions(), batch.not_done,
+                                valid=batch.valid)
+    assert not torch.allclose(moved.logits, out.logits)
