@@ -100,3 +100,14 @@ def test_room_head_learns_the_labels_and_the_policy_reads_it(tiny_dataset):  # n
         moved = policy.sequence(batch.obs, instruction, batch.prev_actions(), batch.not_done,
                                 valid=batch.valid)
     assert not torch.allclose(moved.logits, out.logits)
+
+
+def test_a_frozen_feature_cache_keeps_the_frames_the_room_head_reads(tiny_dataset):  # noqa: F811
+    bench = _bench(tiny_dataset, resolution=36)
+    policy = _policy(bench)
+    policy.visual_encoder.requires_grad_(False)
+    obs = bench.make_env("train").reset(seed=0)[0]
+    frames = {k: torch.as_tensor(np.asarray(v))[None, None] for k, v in obs.items() if k != "instruction"}
+    cached = policy.cache_visual(frames)
+    assert "rgb" in cached and any(k.startswith("visual_feats/") for k in cached)
+    assert policy.cache_visual(cached) is cached  # already cached: left as it is
