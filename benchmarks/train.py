@@ -7,12 +7,13 @@ Figures: training frames/s (the trainers' own update, ``imitation.Learner.update
 forward over a batch of whole expert episodes, inflection-weighted loss, backward, Adam step;
 frames = real steps, padding excluded) and the peak RSS of a process that trains at each batch
 size; then evaluation episodes/s and steps/s (greedy decoding, every metric) with 1 and 2
-environment processes, for the policy of ``--checkpoint`` (a trained agent stops where it thinks
-the goal is; an untrained one wanders to the 500-step limit, so without a checkpoint only steps/s
-is meaningful). Each batch size runs in its own process so its peak RSS is its own. The components
-are the composed default config of ``vln run`` (Hydra overrides after the options apply, e.g.
-``env.resolution=128``). The thesis trained at batch 1 because that is what fit its 8 GB GPU; the
-table shows how far a CPU machine's RAM goes.
+environment processes and with 8 environments in this process (the default), for the policy of
+``--checkpoint`` (a trained agent stops where it thinks the goal is; an untrained one wanders to
+the 500-step limit, so without a checkpoint only steps/s is meaningful). Each batch size runs in
+its own process so its peak RSS is its own. The components are the composed default config of
+``vln run`` (Hydra overrides after the options apply, e.g. ``env.resolution=128``). The thesis
+trained at batch 1 because that is what fit its 8 GB GPU; the table shows how far a CPU machine's
+RAM goes.
 
 ``--profile`` splits one batch-5 update's self CPU time (torch.profiler) into convolutions, matrix
 products and the rest: where a faster update would have to come from.
@@ -218,15 +219,19 @@ def main() -> None:
 
         policy.load_state_dict(load_checkpoint(args.checkpoint)["policy"])
     split = benchmark.eval_splits[-1]
-    print(f"| eval envs | {split} episodes/s | steps/s |")
-    print("|---:|---:|---:|")
-    for num_envs in (1, 2):
+    print(f"| eval envs | {split} episodes/s | steps/s | ratio | SR |")
+    print("|---|---:|---:|---:|---:|")
+    base = None
+    for num_envs, async_envs in ((1, True), (2, True), (8, False)):
         start = time.perf_counter()
-        _, records = evaluate(policy, benchmark, split, num_envs=num_envs, max_episodes=args.eval_episodes)
+        summary, records = evaluate(policy, benchmark, split, num_envs=num_envs, async_envs=async_envs,
+                                    max_episodes=args.eval_episodes)
         seconds = time.perf_counter() - start
         steps = sum(r["steps"] for r in records)
-        print(f"| {num_envs} | {len(records) / seconds:.2f} | {steps / seconds:.0f} |", flush=True)
-
+        base = base or len(records) / seconds
+        where = "processes" if async_envs else "in this process"
+        print(f"| {num_envs} ({where}) | {len(records) / seconds:.2f} | {steps / seconds:.0f} | "
+              f"{len(records) / seconds / base:.2f} | {summary['sr']:.3f} |", flush=True)
 
 if __name__ == "__main__":
     main()

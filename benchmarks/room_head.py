@@ -1,0 +1,85 @@
+"""How well does a trained CMA's room head see room types in houses it never trained in?
+
+    python benchmarks/room_head.py CHECKPOINT [--split val_unseen] [--episodes 150] [override ...]
+
+The expert plays each episode of the split with the room labels the training split carries
+(``vln.plugins.envs.rooms.labels.RoomLabels``, put on the evaluation split here only to score).
+The checkpoint's room head (``policy.room_head``) is scored on every frame: the share of cells
+mostly (> 1/2) of one class whose most likely class is that one; the share of episodes whose
+goal-room type it names; and the AUC of its ``p_goal`` at telling cells mostly of the goal's room
+type from the others. Overrides are those the checkpoint's run was started with.
+"""
+
+from __future__ import annotations
+
+import argparse
+import platform
+import sys
+from pathlib import Path
+
+import numpy as np
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__,
+                                     formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("checkpoint")
+    parser.add_argument("--split", default="val_unseen")
+    parser.add_argument("--episodes", type=int, default=150)
+    parser.add_argument("overrides", nargs="*")
+    args = parser.parse_intermixed_args()
+
+    import torch
+    from room_match import auc
+    from train import build, compose
+
+    from vln.checkpoints import load_checkpoint
+    from vln.errors import UserError
+    from vln.plugins.envs.rooms.labels import RoomLabels
+    from vln.progress import progress
+
+    torch.set_num_threads(1)
+    benchmark, policy = build(compose(args.overrides))
+    if getattr(policy, "room_head", None) is None:
+        raise UserError(f"{args.checkpoint}: the policy of this config has no room head (policy.room_head)")
+    policy.load_state_dict(load_checkpoint(args.checkpoint)["policy"])
+    policy.eval()
+    head = policy.room_head
+    env = RoomLabels(benchmark.make_env(args.split), benchmark.room_label_grid)
+    count = min(args.episodes, len(env.unwrapped.episodes))
+    cell_hits, cells, goal_hits, scores, labels = 0, 0, 0, [], []
+    with progress(count, "expert episodes") as bar, torch.no_grad():
+        for _ in range(count):
+            obs, info = env.reset()
+            frames, shares = [], []
+            while True:
+                frames.append(obs["rgb"])
+                shares.append(obs["room_types"].reshape(-1, obs["room_types"].shape[-1]))
+                obs, _, terminated, truncated, info = env.step(int(info["expert_action"]))
+                if terminated or truncated:
+                    break
+            target = np.stack(shares)  # (T, cells, K + 1)
+            text, mask = policy.encode_instruction([env.unwrapped.episode.instruction])
+            out = head(torch.as_tensor(np.stack(frames))[:, None], text, mask, None)
+            predicted = out["room_types"][:, 0].argmax(-1).numpy()
+            clear = target.max(-1) > 0.5
+            cell_hits += int((predicted == target.argmax(-1))[clear].sum())
+            cells += int(clear.sum())
+            goal = int(obs["goal_type"])
+            goal_hits += int(int(out["goal_type"][0].argmax()) == goal)
+            scores.append(out["p_goal"][:, 0].flatten().numpy())
+            labels.append(target[..., goal].flatten() > 0.5)
+            bar.advance()
+    env.close()
+    print(f"# {platform.machine()}, Python {platform.python_version()}; {args.checkpoint}; "
+          f"split {args.split}, {count} expert episodes, overrides {args.overrides or 'none'}")
+    print(f"cells of one class ({cells}): its room type named {cell_hits / max(cells, 1):.3f}; "
+          f"goal room type named in {goal_hits / count:.3f} of episodes; "
+          f"p_goal AUC for cells of the goal's room type "
+          f"{auc(torch.from_numpy(np.concatenate(scores)), torch.from_numpy(np.concatenate(labels))):.3f}")
+
+
+if __name__ == "__main__":
+    main()
