@@ -111,3 +111,44 @@ def test_a_frozen_feature_cache_keeps_the_frames_the_room_head_reads(tiny_datase
     cached = policy.cache_visual(frames)
     assert "rgb" in cached and any(k.startswith("visual_feats/") for k in cached)
     assert policy.cache_visual(cached) is cached  # already cached: left as it is
+
+
+class _Killed(Exception):
+    pass
+
+
+@pytest.mark.parametrize("kill_step", [0, 3])  # right after the room head's pretraining; in round 1
+def test_a_killed_run_with_a_room_head_resumes_to_the_uninterrupted_result(tiny_dataset, tmp_path,  # noqa: F811
+                                                                           kill_step):
+    from agents_tiny import ListLogger, make_ctx
+
+    from vln.evaluation import evaluate
+    from vln.plugins.trainers import DaggerConfig
+    from vln.plugins.trainers.dagger import DaggerTrainer
+
+    bench = _bench(tiny_dataset, resolution=36)
+
+    class KillAt(ListLogger):
+        def log_metrics(self, step, metrics):
+            if step == kill_step:
+                raise _Killed(step)
+            super().log_metrics(step, metrics)
+
+    def run(run_dir, logger, resume):
+        policy = _policy(bench)
+        torch.manual_seed(123)
+        cfg = DaggerConfig(iterations=2, update_size=4, epochs=1, batch_size=2, room_head_pretrain=20)
+        DaggerTrainer(OmegaConf.structured(cfg)).fit(make_ctx(run_dir, policy, bench, resume=resume,
+                                                              logger=logger))
+        return policy
+
+    whole_logger = ListLogger()
+    whole = run(tmp_path / "a", whole_logger, resume=False)
+    assert whole_logger.series("pretrain/room_head") and whole_logger.series("loss/room_types")
+    with pytest.raises(_Killed):
+        run(tmp_path / "b", KillAt(), resume=False)
+    resumed = run(tmp_path / "b", ListLogger(), resume=True)
+    a, b = whole.state_dict(), resumed.state_dict()
+    assert all(torch.equal(a[k], b[k]) for k in a)
+    assert evaluate(whole, bench, "val_unseen", max_episodes=4) == evaluate(resumed, bench, "val_unseen",
+                                                                            max_episodes=4)

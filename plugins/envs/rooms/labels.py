@@ -31,7 +31,7 @@ class RoomLabels(gymnasium.ObservationWrapper):
         super().__init__(env)
         height, width = env.observation_space["rgb"].shape[:2]
         if grid < 1 or height % grid or width % grid:
-            raise UserError(f"env.room_label_grid={grid} must divide the {height}x{width} frame")
+            raise UserError(f"env.room_labels={grid} must divide the {height}x{width} frame into cells")
         self.grid = grid
         self.observation_space = spaces.Dict({
             **env.observation_space.spaces,
