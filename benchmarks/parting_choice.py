@@ -17,7 +17,6 @@ checkpoint's run was started with (``env.train_houses=100`` ...).
 
 from __future__ import annotations
 
-import argparse
 import platform
 import sys
 from collections import defaultdict
@@ -42,25 +41,14 @@ def greedy_actions(policy: Any, obs: dict[str, Any], expert: Any, text: str) -> 
 
 
 def main() -> None:
-    parser = argparse.ArgumentParser(description=__doc__,
-                                     formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("checkpoint")
-    parser.add_argument("--split", default="val_unseen")
-    parser.add_argument("--episodes", type=int, default=150)
-    parser.add_argument("overrides", nargs="*")
-    args = parser.parse_intermixed_args()
-
     import torch
     from fork_visibility import goals_by_start, on_route, other_goals
-    from train import build, compose
+    from train import checkpoint_args, trained
 
-    from vln.checkpoints import load_checkpoint
     from vln.progress import progress
 
-    torch.set_num_threads(1)
-    benchmark, policy = build(compose(args.overrides))
-    policy.load_state_dict(load_checkpoint(args.checkpoint)["policy"])
-    policy.eval()
+    args = checkpoint_args(__doc__)
+    benchmark, policy = trained(args)
     env = benchmark.make_env(args.split).unwrapped
     goals = goals_by_start(env.episodes)
     count = min(args.episodes, len(env.episodes))

@@ -12,7 +12,6 @@ type from the others. Overrides are those the checkpoint's run was started with.
 
 from __future__ import annotations
 
-import argparse
 import platform
 import sys
 from pathlib import Path
@@ -23,29 +22,18 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 
 
 def main() -> None:
-    parser = argparse.ArgumentParser(description=__doc__,
-                                     formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("checkpoint")
-    parser.add_argument("--split", default="val_unseen")
-    parser.add_argument("--episodes", type=int, default=150)
-    parser.add_argument("overrides", nargs="*")
-    args = parser.parse_intermixed_args()
-
     import torch
     from room_match import auc
-    from train import build, compose
+    from train import checkpoint_args, trained
 
-    from vln.checkpoints import load_checkpoint
     from vln.errors import UserError
     from vln.plugins.envs.rooms.labels import RoomLabels
     from vln.progress import progress
 
-    torch.set_num_threads(1)
-    benchmark, policy = build(compose(args.overrides))
+    args = checkpoint_args(__doc__)
+    benchmark, policy = trained(args)
     if getattr(policy, "room_head", None) is None:
         raise UserError(f"{args.checkpoint}: the policy of this config has no room head (policy.room_head)")
-    policy.load_state_dict(load_checkpoint(args.checkpoint)["policy"])
-    policy.eval()
     head = policy.room_head
     env = RoomLabels(benchmark.make_env(args.split), benchmark.room_label_grid)
     count = min(args.episodes, len(env.unwrapped.episodes))

@@ -73,6 +73,30 @@ def build(cfg: Any) -> tuple[Any, Any]:
     return benchmark, policy
 
 
+def checkpoint_args(doc: str) -> argparse.Namespace:
+    """``CHECKPOINT [--split] [--episodes] [override ...]``: the arguments of the scripts that score
+    a trained policy on expert episodes (``parting_choice.py``, ``room_head.py``)."""
+    parser = argparse.ArgumentParser(description=doc, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("checkpoint")
+    parser.add_argument("--split", default="val_unseen")
+    parser.add_argument("--episodes", type=int, default=150)
+    parser.add_argument("overrides", nargs="*")
+    return parser.parse_intermixed_args()
+
+
+def trained(args: argparse.Namespace) -> tuple[Any, Any]:
+    """The benchmark and the policy of ``args.overrides``, with the weights of ``args.checkpoint``,
+    in eval mode on one thread."""
+    import torch
+
+    from vln.checkpoints import load_checkpoint
+
+    torch.set_num_threads(1)
+    benchmark, policy = build(compose(args.overrides))
+    policy.load_state_dict(load_checkpoint(args.checkpoint)["policy"])
+    return benchmark, policy.eval()
+
+
 def worker(args: argparse.Namespace) -> None:
     """One batch size in this process: the trainer's updates over stored episodes, then peak RSS."""
     import torch
