@@ -30,7 +30,7 @@ cache_dir: ${oc.env:VLN_CACHE_DIR,'~/.cache/vln/cache'}
 eval:
   splits: null             # null = the benchmark's eval splits
   # 8 environments stepped in this process, the policy acting on their frames as one batch: the
-  # default run's evaluation in 0.66 of the time of one environment, with the same metrics
+  # default run's val_unseen at 2.0x the episodes/s of one environment, with the same metrics
   # (benchmarks/README.md, "Training"); async_envs: true puts each in its own process
   num_envs: 8
   async_envs: false
