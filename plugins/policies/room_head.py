@@ -85,9 +85,10 @@ def pretrain(policy: Any, episodes: Any, optimizer: torch.optim.Optimizer, *, up
     ``Rollout`` s); returns the last loss. ``sync``: average the gradients over the processes of
     a distributed run, as DDP would, so that every rank keeps the same weights.
 
-    Learnt alongside the policy from the first update, the head's noise is what the policy learns
-    to read. Fitted first on the first round's frames (which the expert acted), its cell AUC on
-    unseen houses rose from 0.73 to 0.87 (docs/agents.md).
+    Learnt alongside the policy from the first update, the head's early noise is what the policy
+    learns to read. The goal-match head this one replaced, fitted first on the first round's
+    frames (which the expert acted), rose from an AUC of 0.73 to 0.87 on unseen houses
+    (docs/agents.md, "The goal room in view").
     """
     from vln.rollout import Rollout
 
