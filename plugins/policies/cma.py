@@ -50,8 +50,10 @@ class CMAPolicy(RecurrentPolicy):
                                         for m in self.modalities})
         self.visual_size = vsize * len(self.modalities)
         self.room_head = None
-        if cfg.room_head or (cfg.room_head is None and room_types and "rgb" in self.modalities):
-            if not room_types or "rgb" not in self.modalities:
+        labelled = bool(room_types) and "rgb" in self.modalities
+        wanted = labelled if cfg.room_head is None else bool(cfg.room_head)
+        if wanted:
+            if not labelled:
                 raise UserError("policy.room_head=true needs RGB and room labels on the training split "
                                 "(env=rooms, env.room_labels > 0); set policy.room_head=false otherwise")
             self.room_head = RoomHead(text_size, len(room_types), room_grid)
