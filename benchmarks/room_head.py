@@ -6,8 +6,10 @@ The expert plays each episode of the split with the room labels the training spl
 (``vln.plugins.envs.rooms.labels.RoomLabels``, put on the evaluation split here only to score).
 The checkpoint's room head (``policy.room_head``) is scored on every frame: the share of cells
 mostly (> 1/2) of one class whose most likely class is that one; the share of episodes whose
-goal-room type it names; and the AUC of its ``p_goal`` at telling cells mostly of the goal's room
-type from the others. Overrides are those the checkpoint's run was started with.
+goal-room type it names; the AUC of its ``p_goal`` at telling cells mostly of the goal's room
+type from the others; and, for a head with ``next_room``, the share of steps at which the policy
+names the type of the next room on the way (the label ``next_type``). Overrides are those the
+checkpoint's run was started with.
 """
 
 from __future__ import annotations
@@ -34,23 +36,31 @@ def main() -> None:
     benchmark, policy = trained(args)
     if getattr(policy, "room_head", None) is None:
         raise UserError(f"{args.checkpoint}: the policy of this config has no room head (policy.room_head)")
-    head = policy.room_head
     env = RoomLabels(benchmark.make_env(args.split), benchmark.room_label_grid)
     count = min(args.episodes, len(env.unwrapped.episodes))
-    cell_hits, cells, goal_hits, scores, labels = 0, 0, 0, [], []
+    cell_hits, cells, goal_hits, next_hits, steps, scores, labels = 0, 0, 0, 0, 0, [], []
     with progress(count, "expert episodes") as bar, torch.no_grad():
         for _ in range(count):
             obs, info = env.reset()
-            frames, shares = [], []
+            frames, shares, actions, next_types = [], [], [], []
             while True:
-                frames.append(obs["rgb"])
+                frames.append({k: obs[k] for k in policy.modalities})
                 shares.append(obs["room_types"].reshape(-1, obs["room_types"].shape[-1]))
-                obs, _, terminated, truncated, info = env.step(int(info["expert_action"]))
+                next_types.append(int(obs["next_type"]))
+                actions.append(int(info["expert_action"]))
+                obs, _, terminated, truncated, info = env.step(actions[-1])
                 if terminated or truncated:
                     break
             target = np.stack(shares)  # (T, cells, K + 1)
             text, mask = policy.encode_instruction([env.unwrapped.episode.instruction])
-            out = head(torch.as_tensor(np.stack(frames))[:, None], text, mask, None)
+            seen = {k: torch.as_tensor(np.stack([f[k] for f in frames]))[:, None] for k in policy.modalities}
+            prev = torch.tensor([0, *actions[:-1]])[:, None]
+            not_done = torch.ones(len(frames), 1, dtype=torch.bool)
+            not_done[0] = False
+            out = policy.sequence(seen, (text, mask), prev, not_done).extras
+            if "next_type" in out:
+                next_hits += int((out["next_type"][:, 0].argmax(-1).numpy() == np.array(next_types)).sum())
+            steps += len(frames)
             predicted = out["room_types"][:, 0].argmax(-1).numpy()
             clear = target.max(-1) > 0.5
             cell_hits += int((predicted == target.argmax(-1))[clear].sum())
@@ -66,7 +76,9 @@ def main() -> None:
     print(f"cells of one class ({cells}): its room type named {cell_hits / max(cells, 1):.3f}; "
           f"goal room type named in {goal_hits / count:.3f} of episodes; "
           f"p_goal AUC for cells of the goal's room type "
-          f"{auc(torch.from_numpy(np.concatenate(scores)), torch.from_numpy(np.concatenate(labels))):.3f}")
+          f"{auc(torch.from_numpy(np.concatenate(scores)), torch.from_numpy(np.concatenate(labels))):.3f}"
+          + (f"; next room's type named at {next_hits / steps:.3f} of {steps} steps"
+             if policy.room_head.next_type is not None else ""))
 
 
 if __name__ == "__main__":

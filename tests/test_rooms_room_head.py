@@ -62,17 +62,44 @@ def test_training_frames_carry_room_labels_evaluation_frames_do_not(tiny_dataset
     assert np.mean(floor_hits) > 0.8
 
 
+def test_the_next_room_label_is_the_room_the_expert_walks_into_next(tiny_dataset):  # noqa: F811
+    """Walking the expert's actions, ``next_type`` at each step is the type of the next room the
+    agent then enters, and the goal room's type once it stands in it."""
+    env = _bench(tiny_dataset).make_env("train")
+    hits, steps = 0, 0
+    for _ in range(6):
+        obs, info = env.reset()
+        inner = env.unwrapped
+        house = House.from_sidecar(load_sidecar(inner.sim.scene.spec.path))
+        labels, rooms, done = [], [], False
+        while not done:
+            labels.append(int(obs["next_type"]))
+            rooms.append(int(house.room_at(inner.sim.state.position)[0]))
+            obs, _, terminated, truncated, info = env.step(info["expert_action"])
+            done = terminated or truncated
+        assert labels[-1] == obs["goal_type"]
+        for t, here in enumerate(rooms):
+            later = [r for r in rooms[t:] if r != here]
+            entered = later[0] if later else rooms[-1]
+            hits += labels[t] == ROOM_TYPES.index(house.rooms[entered].type)
+            steps += 1
+    assert hits / steps > 0.95
+
+
 def test_room_head_is_on_where_labels_are_and_asked_for_otherwise(tiny_dataset):  # noqa: F811
     assert _policy(_bench(tiny_dataset)).room_head is not None
     assert _policy(_bench(tiny_dataset, room_labels=0)).room_head is None
     assert _policy(_bench(tiny_dataset), room_head=False).room_head is None
     with pytest.raises(UserError, match="policy.room_head=true needs RGB and room labels"):
         _policy(_bench(tiny_dataset, room_labels=0), room_head=True)
+    with pytest.raises(UserError, match="policy.next_room=true needs the room head"):
+        _policy(_bench(tiny_dataset), room_head=False, next_room=True)
 
 
-def test_room_head_learns_the_labels_and_the_policy_reads_it(tiny_dataset):  # noqa: F811
+@pytest.mark.parametrize("next_room", [False, True])
+def test_room_head_learns_the_labels_and_the_policy_reads_it(tiny_dataset, next_room):  # noqa: F811
     bench = _bench(tiny_dataset, resolution=36)
-    policy = _policy(bench)
+    policy = _policy(bench, next_room=next_room)
     envs = make_vector_env(bench, "train", 1, seed=0)
     try:
         episodes = [collect(policy, envs, 2, beta=1.0, generator=torch.Generator().manual_seed(i), seed=i)
@@ -85,7 +112,7 @@ def test_room_head_learns_the_labels_and_the_policy_reads_it(tiny_dataset):  # n
     p_goal = out.extras["p_goal"]
     assert p_goal.shape == (*batch.valid.shape, 16) and bool(((p_goal >= 0) & (p_goal <= 1)).all())
     losses = policy.supervised_losses(out.extras, batch.obs, batch.valid)
-    assert set(losses) == {"room_types", "goal_type"}
+    assert set(losses) == {"room_types", "goal_type"} | ({"next_type"} if next_room else set())
     assert all(bool(torch.isfinite(v)) for v in losses.values())
     before = sum(float(v.detach()) for v in losses.values())
     optimizer = torch.optim.Adam(policy.parameters(), lr=3e-3)
@@ -100,6 +127,13 @@ def test_room_head_learns_the_labels_and_the_policy_reads_it(tiny_dataset):  # n
         moved = policy.sequence(batch.obs, instruction, batch.prev_actions(), batch.not_done,
                                 valid=batch.valid)
     assert not torch.allclose(moved.logits, out.logits)
+    if next_room:  # and on the next room it names at each step
+        policy.room_head.next_type.bias.data += torch.linspace(-5, 5, len(ROOM_TYPES))
+        with torch.no_grad():
+            turned = policy.sequence(batch.obs, instruction, batch.prev_actions(), batch.not_done,
+                                     valid=batch.valid)
+        assert turned.extras["p_next"].shape == p_goal.shape
+        assert not torch.allclose(turned.logits, moved.logits)
 
 
 def test_a_frozen_feature_cache_keeps_the_frames_the_room_head_reads(tiny_dataset):  # noqa: F811

@@ -47,6 +47,10 @@ class CMAConfig:
     # goal's room is (room_head.py), learnt from the rooms benchmark's training labels; its per-cell
     # product is a policy input. null: on where the benchmark gives room labels (env=rooms).
     room_head: bool | None = None
+    # With the room head: the first GRU's state also picks out the words of the next room on the
+    # way, learnt from the training split's ``next_type`` label, and the per-cell chance that the
+    # frame shows it is an input. null: with the room head.
+    next_room: bool | None = None
 
 
 @dataclass

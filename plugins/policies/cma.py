@@ -9,7 +9,10 @@ Per step, as VLN-CE's CMANet:
   4. [h¹_t, ã_t, attended visual, previous action] -> linear + ReLU -> a second GRU: h²_t, the
      belief the action head, the optional progress monitor and the aux tasks read.
 With ``room_head`` (not VLN-CE's; ``room_head.RoomHead``) the per-cell chance that the frame shows
-the goal's room type joins the inputs of the first GRU and of step 4.
+the goal's room type joins the inputs of the first GRU and of step 4; with ``next_room`` too, the
+first GRU also reads the frame's share of each room type (which rooms it has walked through), h¹_t
+queries the instruction a second time for the next room on the way, and step 4 reads the per-cell
+chance that the frame shows that room's type.
 With aux tasks under ``aux_fusion=attention`` the per-task belief GRUs take the second GRU's place
 and their fused state is h²_t. Only the data flow is VLN-CE's; sizes are the config's.
 """
@@ -20,6 +23,7 @@ from collections.abc import Sequence
 from typing import Any
 
 import torch
+import torch.nn.functional as F
 from torch import Tensor, nn
 
 from vln.errors import UserError
@@ -56,17 +60,26 @@ class CMAPolicy(RecurrentPolicy):
             if not labelled:
                 raise UserError("policy.room_head=true needs RGB and room labels on the training split "
                                 "(env=rooms, env.room_labels > 0); set policy.room_head=false otherwise")
-            self.room_head = RoomHead(text_size, len(room_types), room_grid)
+            next_room = True if cfg.next_room is None else bool(cfg.next_room)
+            self.room_head = RoomHead(text_size, len(room_types), room_grid, next_room=next_room)
             self.raw_obs = ("rgb",)
+        elif cfg.next_room:
+            raise UserError("policy.next_room=true needs the room head (policy.room_head)")
         goal_cells = self.room_head.num_cells if self.room_head is not None else 0
+        self.next_room = self.room_head is not None and self.room_head.next_type is not None
+        shares = len(room_types) + 1 if self.next_room else 0
         self.prev_action_embedding = nn.Embedding(num_actions + 1, int(cfg.prev_action_size))
-        self.gru = nn.GRU(self.visual_size + int(cfg.prev_action_size) + goal_cells, hidden)
+        self.gru = nn.GRU(self.visual_size + int(cfg.prev_action_size) + goal_cells + shares, hidden)
         self.state_q = nn.Linear(hidden, half)
         self.text_k = nn.Linear(text_size, half)
         self.text_q = nn.Linear(text_size, half)
         self.scale = half ** -0.5
+        if self.next_room:  # the words of the next room are not those step 2 attends to
+            self.next_q = nn.Linear(hidden, half)
+            self.next_k = nn.Linear(text_size, half)
         self._half = half
-        compress_in = hidden + text_size + self.visual_size + int(cfg.prev_action_size) + goal_cells
+        compress_in = (hidden + text_size + self.visual_size + int(cfg.prev_action_size)
+                       + goal_cells * (1 + self.next_room))
         self.compress = nn.Sequential(nn.Linear(compress_in, hidden), nn.ReLU())
         self._build_fusion(aux_cfg, input_size=hidden, hidden_size=hidden, key_size=self.visual_size)
         self.second_gru = nn.GRU(hidden, hidden) if self.fusion is None else None
@@ -94,11 +107,14 @@ class CMAPolicy(RecurrentPolicy):
         prev = self.prev_action_embedding((prev_action + 1) * not_done.long())
         new_state: dict[str, Any] = {"rnn": []}
         extras: dict[str, Any] = {}
-        goal = []
+        cells, shares = [], []
         if self.room_head is not None:
             extras.update(self.room_head(obs["rgb"], text, text_mask, valid))
-            goal = [extras["p_goal"]]
-        h1, last = run_gru(self.gru, torch.cat([embedded, prev, *goal], -1), state["rnn"][:, 0], not_done)
+            cells = [extras["p_goal"]]
+            if self.next_room:
+                shares = [extras["room_types"].softmax(-1).mean(-2)]
+        h1, last = run_gru(self.gru, torch.cat([embedded, prev, *cells, *shares], -1), state["rnn"][:, 0],
+                           not_done)
         new_state["rnn"].append(last)
 
         attended_text = attend(self.state_q(h1), self.text_k(text), text, text_mask, self.scale)
@@ -108,7 +124,11 @@ class CMAPolicy(RecurrentPolicy):
             keys, values = self.visual_kv[m](visual[m][0]).split([self._half, self.visual_kv[m].out_features
                                                                   - self._half], -1)
             attended_visual.append(attend(query, keys, values, None, self.scale))
-        x = self.compress(torch.cat([h1, attended_text, *attended_visual, prev, *goal], -1))
+        if self.next_room:
+            words = attend(self.next_q(h1), self.next_k(text), text, text_mask, self.scale)
+            extras.update(self.room_head.next(words, extras["room_types"]))
+            cells = [*cells, extras["p_next"]]
+        x = self.compress(torch.cat([h1, attended_text, *attended_visual, prev, *cells], -1))
 
         belief = self._belief(self.second_gru, x, embedded, state, not_done, valid, new_state, extras)
         if self.progress_monitor is not None:
@@ -119,8 +139,11 @@ class CMAPolicy(RecurrentPolicy):
                           ) -> dict[str, Tensor]:
         if self.room_head is None or "room_types" not in obs:
             return {}
-        return self.room_head.losses(extras["room_types"][valid], extras["goal_type"],
-                                     obs["room_types"][valid], obs["goal_type"][0])
+        losses = self.room_head.losses(extras["room_types"][valid], extras["goal_type"],
+                                       obs["room_types"][valid], obs["goal_type"][0])
+        if self.next_room:
+            losses["next_type"] = F.cross_entropy(extras["next_type"][valid], obs["next_type"][valid].long())
+        return losses
 
 
 def factory(cfg: Any, *, benchmark: Any, instruction_encoder: nn.Module, visual_encoder: nn.Module,

@@ -13,6 +13,10 @@ two problems, each with a dense label the training split's environments carry
 
 Their product, ``p_goal`` (T, B, cells) = Σ_type P(cell shows type) · P(goal type), is what the
 policy reads. Evaluation never sees a label: the head predicts both parts.
+
+With ``next_room``, words the policy's state picks out at each step name the type of the next room
+on the way (``next``, trained against the label ``next_type``), and ``p_next`` per cell is the
+chance that the cell shows it: where the route goes on from here, not only where it ends.
 """
 
 from __future__ import annotations
@@ -28,7 +32,8 @@ from vln.plugins.encoders.visual import SimpleCNN
 
 
 class RoomHead(nn.Module):
-    def __init__(self, text_size: int, num_types: int, grid: int, channels: int = 64) -> None:
+    def __init__(self, text_size: int, num_types: int, grid: int, channels: int = 64,
+                 next_room: bool = False) -> None:
         super().__init__()
         self.num_types, self.grid = int(num_types), int(grid)
         self.cnn = SimpleCNN(3, (32, channels, channels))
@@ -37,6 +42,7 @@ class RoomHead(nn.Module):
                                        nn.Linear(channels, num_types + 1))
         self.query = nn.Parameter(torch.randn(text_size) * 0.1)
         self.goal_type = nn.Linear(text_size, num_types)
+        self.next_type = nn.Linear(text_size, num_types) if next_room else None
 
     @property
     def num_cells(self) -> int:
@@ -68,6 +74,13 @@ class RoomHead(nn.Module):
         shown = cell_logits.softmax(-1)[..., :self.num_types]
         p_goal = (shown * goal_logits.softmax(-1)[None, :, None]).sum(-1)
         return {"room_types": cell_logits, "goal_type": goal_logits, "p_goal": p_goal}
+
+    def next(self, attended_text: Tensor, cell_logits: Tensor) -> dict[str, Tensor]:
+        """(T, B, D) attended words and (T, B, cells, K + 1) cell logits -> ``next_type`` (T, B, K)
+        logits and ``p_next`` (T, B, cells)."""
+        next_logits = self.next_type(attended_text)
+        shown = cell_logits.softmax(-1)[..., :self.num_types]
+        return {"next_type": next_logits, "p_next": (shown * next_logits.softmax(-1).unsqueeze(-2)).sum(-1)}
 
     @staticmethod
     def losses(cell_logits: Tensor, goal_logits: Tensor, room_types: Tensor, goal_type: Tensor

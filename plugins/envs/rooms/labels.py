@@ -8,7 +8,12 @@ belongs to one room. Two keys are added:
 
 - ``room_types`` (grid, grid, len(ROOM_TYPES) + 1): per cell of a grid over the frame, the share
   of its pixels showing each room type, the last class for the ceiling and what shows no box;
-- ``goal_type`` (): the ``ROOM_TYPES`` index of the room the goal stands in.
+- ``goal_type`` (): the ``ROOM_TYPES`` index of the room the goal stands in;
+- ``next_type`` (): the type of the next room the shortest path to the goal enters after the one
+  the agent stands in, the goal room's own once the agent is in it. It is the step of the route
+  the words describe next ("... go through the hallway into the kitchen"), where the expert's
+  labels take the agent from here: a policy that reads it off the words follows the route instead
+  of searching for the goal's room.
 """
 
 from __future__ import annotations
@@ -37,6 +42,7 @@ class RoomLabels(gymnasium.ObservationWrapper):
             **env.observation_space.spaces,
             "room_types": spaces.Box(0.0, 1.0, (grid, grid, NUM_CLASSES), np.float32),
             "goal_type": spaces.Discrete(len(ROOM_TYPES)),
+            "next_type": spaces.Discrete(len(ROOM_TYPES)),
         })
         # per scene path: (house, room of each box, type of each room with "other" appended last)
         self._houses: dict[str, tuple[House, np.ndarray, np.ndarray]] = {}
@@ -59,5 +65,10 @@ class RoomLabels(gymnasium.ObservationWrapper):
         g = self.grid
         onehot = np.eye(NUM_CLASSES, dtype=np.float32)[pixel_type]
         shares = onehot.reshape(g, h // g, g, w // g, NUM_CLASSES).mean((1, 3))
-        goal_room = int(house.room_at(self.env.unwrapped.goal)[0])
-        return {**observation, "room_types": shares, "goal_type": np.int64(room_type[goal_room])}
+        goal = self.env.unwrapped.goal
+        goal_room = int(house.room_at(goal)[0])
+        rooms = house.room_at(np.vstack([sim.state.position, sim.grid.route(sim.state.position, goal)]))
+        ahead = rooms[(rooms != rooms[0]) & (rooms >= 0)]
+        next_room = int(ahead[0]) if len(ahead) else goal_room
+        return {**observation, "room_types": shares, "goal_type": np.int64(room_type[goal_room]),
+                "next_type": np.int64(room_type[next_room])}

@@ -282,6 +282,13 @@ class NavGrid:
             path.append(node)
         return path
 
+    def route(self, a: np.ndarray, b: np.ndarray) -> np.ndarray:
+        """Centres of the grid cells the shortest path from a to b crosses, in order (cell_size
+        apart): dense where ``shortest_path`` keeps only corners; empty (0, 3) if b is unreachable."""
+        _, a_node = self._resolve(a)
+        _, b_node = self._resolve_goal(b)
+        return self.positions[self._node_path(a_node, b_node)].reshape(-1, 3)
+
     def shortest_path(self, a: np.ndarray, b: np.ndarray) -> np.ndarray:
         """Straight-segment path from a to b (first row a on the floor, last row b); empty (0, 3)
         if b cannot be reached from a."""
