@@ -4,16 +4,16 @@ The training split's environments carry them so that a policy can learn to see r
 CMA policy's ``room_head``), which is what the instructions' last words name: "... stop by the
 red lamp in the kitchen". Evaluation splits never carry them. They are what a semantic camera
 gives: the box renderer says which box each pixel shows, and every box of a generated house
-belongs to one room. Two keys are added:
+belongs to one room. Three keys are added:
 
 - ``room_types`` (grid, grid, len(ROOM_TYPES) + 1): per cell of a grid over the frame, the share
   of its pixels showing each room type, the last class for the ceiling and what shows no box;
 - ``goal_type`` (): the ``ROOM_TYPES`` index of the room the goal stands in;
 - ``next_type`` (): the type of the next room the shortest path to the goal enters after the one
   the agent stands in, the goal room's own once the agent is in it. It is the step of the route
-  the words describe next ("... go through the hallway into the kitchen"), where the expert's
-  labels take the agent from here: a policy that reads it off the words follows the route instead
-  of searching for the goal's room.
+  the words describe next ("... go through the hallway into the kitchen"), read off the map as
+  the expert's actions are: a policy that reads it off the words follows the route instead of
+  searching for the goal's room.
 """
 
 from __future__ import annotations
