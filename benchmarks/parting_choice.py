@@ -29,15 +29,10 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 
 
 def greedy_actions(policy: Any, obs: dict[str, Any], expert: Any, text: str) -> Any:
-    """The policy's argmax at every step of one expert episode (``obs`` (T, 1, ...), ``expert``
-    (T,) its actions), teacher-forced, reading ``text``."""
-    import torch
+    """The policy's argmax at every step of one expert episode, teacher-forced, reading ``text``."""
+    from train import teacher_forced
 
-    prev = torch.zeros(len(expert), 1, dtype=torch.long)
-    prev[1:, 0] = expert[:-1]
-    not_done = torch.ones(len(expert), 1, dtype=torch.bool)
-    not_done[0] = False
-    return policy.sequence(obs, policy.encode_instruction([text]), prev, not_done).logits[:, 0].argmax(-1)
+    return teacher_forced(policy, obs, expert, text).logits[:, 0].argmax(-1)
 
 
 def main() -> None:

@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import platform
 import sys
+from collections import defaultdict
 from pathlib import Path
 
 import numpy as np
@@ -26,7 +27,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 def main() -> None:
     import torch
     from room_match import auc
-    from train import checkpoint_args, trained
+    from train import checkpoint_args, teacher_forced, trained
 
     from vln.errors import UserError
     from vln.plugins.envs.rooms.labels import RoomLabels
@@ -42,9 +43,11 @@ def main() -> None:
     with progress(count, "expert episodes") as bar, torch.no_grad():
         for _ in range(count):
             obs, info = env.reset()
-            frames, shares, actions, next_types = [], [], [], []
+            frames: dict[str, list[np.ndarray]] = defaultdict(list)
+            shares, actions, next_types = [], [], []
             while True:
-                frames.append({k: obs[k] for k in policy.modalities})
+                for m in policy.modalities:
+                    frames[m].append(obs[m])
                 shares.append(obs["room_types"].reshape(-1, obs["room_types"].shape[-1]))
                 next_types.append(int(obs["next_type"]))
                 actions.append(int(info["expert_action"]))
@@ -52,15 +55,12 @@ def main() -> None:
                 if terminated or truncated:
                     break
             target = np.stack(shares)  # (T, cells, K + 1)
-            text, mask = policy.encode_instruction([env.unwrapped.episode.instruction])
-            seen = {k: torch.as_tensor(np.stack([f[k] for f in frames]))[:, None] for k in policy.modalities}
-            prev = torch.tensor([0, *actions[:-1]])[:, None]
-            not_done = torch.ones(len(frames), 1, dtype=torch.bool)
-            not_done[0] = False
-            out = policy.sequence(seen, (text, mask), prev, not_done).extras
+            seen = {m: torch.as_tensor(np.stack(v))[:, None] for m, v in frames.items()}
+            text = env.unwrapped.episode.instruction
+            out = teacher_forced(policy, seen, torch.tensor(actions), text).extras
             if "next_type" in out:
                 next_hits += int((out["next_type"][:, 0].argmax(-1).numpy() == np.array(next_types)).sum())
-            steps += len(frames)
+            steps += len(actions)
             predicted = out["room_types"][:, 0].argmax(-1).numpy()
             clear = target.max(-1) > 0.5
             cell_hits += int((predicted == target.argmax(-1))[clear].sum())

@@ -97,6 +97,18 @@ def trained(args: argparse.Namespace) -> tuple[Any, Any]:
     return benchmark, policy.eval()
 
 
+def teacher_forced(policy: Any, obs: dict[str, Any], expert: Any, text: str) -> Any:
+    """The policy's output at every step of one expert episode (``obs`` (T, 1, ...), ``expert``
+    (T,) its actions), teacher-forced along it, reading ``text``."""
+    import torch
+
+    prev = torch.zeros(len(expert), 1, dtype=torch.long)
+    prev[1:, 0] = expert[:-1]
+    not_done = torch.ones(len(expert), 1, dtype=torch.bool)
+    not_done[0] = False
+    return policy.sequence(obs, policy.encode_instruction([text]), prev, not_done)
+
+
 def worker(args: argparse.Namespace) -> None:
     """One batch size in this process: the trainer's updates over stored episodes, then peak RSS."""
     import torch

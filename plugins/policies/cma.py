@@ -23,7 +23,6 @@ from collections.abc import Sequence
 from typing import Any
 
 import torch
-import torch.nn.functional as F
 from torch import Tensor, nn
 
 from vln.errors import UserError
@@ -139,11 +138,9 @@ class CMAPolicy(RecurrentPolicy):
                           ) -> dict[str, Tensor]:
         if self.room_head is None or "room_types" not in obs:
             return {}
-        losses = self.room_head.losses(extras["room_types"][valid], extras["goal_type"],
-                                       obs["room_types"][valid], obs["goal_type"][0])
-        if self.next_room:
-            losses["next_type"] = F.cross_entropy(extras["next_type"][valid], obs["next_type"][valid].long())
-        return losses
+        following = (extras["next_type"][valid], obs["next_type"][valid]) if self.next_room else ()
+        return self.room_head.losses(extras["room_types"][valid], extras["goal_type"],
+                                     obs["room_types"][valid], obs["goal_type"][0], *following)
 
 
 def factory(cfg: Any, *, benchmark: Any, instruction_encoder: nn.Module, visual_encoder: nn.Module,

@@ -83,13 +83,17 @@ class RoomHead(nn.Module):
         return {"next_type": next_logits, "p_next": (shown * next_logits.softmax(-1).unsqueeze(-2)).sum(-1)}
 
     @staticmethod
-    def losses(cell_logits: Tensor, goal_logits: Tensor, room_types: Tensor, goal_type: Tensor
-               ) -> dict[str, Tensor]:
+    def losses(cell_logits: Tensor, goal_logits: Tensor, room_types: Tensor, goal_type: Tensor,
+               next_logits: Tensor | None = None, next_type: Tensor | None = None) -> dict[str, Tensor]:
         """Cross-entropy of the (n, cells, K + 1) cell logits against the (n, g, g, K + 1) label
-        shares, and of the (B, K) goal logits against the (B,) goal room types."""
+        shares, of the (B, K) goal logits against the (B,) goal room types, and, given them, of the
+        (n, K) next-room logits against the (n,) next rooms' types."""
         target = room_types.flatten(1, 2).to(cell_logits.dtype)
         cells = -(target * cell_logits.log_softmax(-1)).sum(-1).mean()
-        return {"room_types": cells, "goal_type": F.cross_entropy(goal_logits, goal_type.long())}
+        losses = {"room_types": cells, "goal_type": F.cross_entropy(goal_logits, goal_type.long())}
+        if next_logits is not None:
+            losses["next_type"] = F.cross_entropy(next_logits, next_type.long())
+        return losses
 
 
 def pretrain(policy: Any, episodes: Any, optimizer: torch.optim.Optimizer, *, updates: int, frames: int,
