@@ -7,7 +7,8 @@ imports torch.
 
 Observation contract of the VLN environments (``env=rooms``, ``env=vlnce``):
   obs  ``rgb`` (H, W, 3) uint8, ``depth`` (H, W, 1) float32 in [0, 1] (VLN-CE normalisation),
-       ``instruction`` str (a gymnasium ``Text`` space).
+       ``blocked`` int 0/1 (the last MOVE_FORWARD moved less than half a step: a bump sensor, not
+       VLN-CE's), ``instruction`` str (a gymnasium ``Text`` space).
   info every step (and at reset): ``expert_action`` int (shortest-path follower),
        ``geodesic_distance`` float (metres to goal), ``episode_id`` str, ``instruction_id`` str.
   info at episode end (``terminated`` on STOP, ``truncated`` at ``max_steps``): ``metrics``

@@ -60,6 +60,7 @@ class TinyNavEnv(gym.Env):
         self.observation_space = gym.spaces.Dict({
             "rgb": gym.spaces.Box(0, 255, (VIEW, VIEW, 3), np.uint8),
             "depth": gym.spaces.Box(0.0, 1.0, (VIEW, VIEW, 1), np.float32),
+            "blocked": gym.spaces.Discrete(2),
             "instruction": gym.spaces.Text(64, charset="abcdefghijklmnopqrstuvwxyz "),
         })
         self.action_space = gym.spaces.Discrete(len(ACTIONS))
@@ -86,7 +87,8 @@ class TinyNavEnv(gym.Env):
             u, v = self._view(*self.ep.goals[colour])
             rgb[v, u] = value
         rgb[SIZE - 1, SIZE - 1] = np.maximum(rgb[SIZE - 1, SIZE - 1], 200)
-        return {"rgb": rgb, "depth": depth, "instruction": self.ep.instruction}
+        return {"rgb": rgb, "depth": depth, "blocked": np.int64(self.blocked),
+                "instruction": self.ep.instruction}
 
     def expert(self) -> int:
         """Forward while the goal is ahead, else turn towards its side: what the view shows."""
@@ -114,16 +116,20 @@ class TinyNavEnv(gym.Env):
             self.order = self.rng.permutation(len(self.episodes))
         self.x, self.y, self.h = self.ep.start
         self.steps = 0
+        self.blocked = False  # a forward step into the border, as the simulator's bump sensor says
         self.path = [[float(self.x), 0.0, float(self.y)]]
         return self._obs(), self._info()
 
     def step(self, action: int):
         action = int(action)
         self.steps += 1
+        self.blocked = False
         if action == 1:
             dx, dy = HEADINGS[self.h]
+            before = (self.x, self.y)
             self.x = min(max(self.x + dx, 0), SIZE - 1)
             self.y = min(max(self.y + dy, 0), SIZE - 1)
+            self.blocked = (self.x, self.y) == before
         elif action == 2:
             self.h = (self.h - 1) % 4
         elif action == 3:

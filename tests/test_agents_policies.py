@@ -156,6 +156,25 @@ def test_ablated_instruction_is_ignored(kind):
     assert not torch.allclose(a.logits, b.logits)
 
 
+def test_the_bump_sensor_tells_a_blocked_step_from_one_that_walked():
+    rollout = _rollout(3)
+    assert rollout.obs["blocked"].shape == rollout.not_done.shape
+    flipped = {**rollout.obs, "blocked": 1 - rollout.obs["blocked"]}
+    for bump, differs in ((True, True), (False, False)):
+        policy = build_policy("cma", bump_sensor=bump).eval()
+        with torch.no_grad():
+            text = policy.encode_instruction(rollout.instructions)
+            a = policy.sequence(rollout.obs, text, rollout.prev_actions(), rollout.not_done).logits
+            b = policy.sequence(flipped, text, rollout.prev_actions(), rollout.not_done).logits
+        assert torch.equal(a[0], b[0])  # an episode's first step has no previous action
+        assert (not torch.allclose(a[1:], b[1:])) == differs
+    policy = build_policy("cma").eval()
+    unsensed = {k: v for k, v in rollout.obs.items() if k != "blocked"}
+    with pytest.raises(UserError, match="policy.bump_sensor=true needs the environment's 'blocked'"):
+        policy.sequence(unsensed, policy.encode_instruction(rollout.instructions), rollout.prev_actions(),
+                        rollout.not_done)
+
+
 def test_padding_of_instructions_changes_nothing():
     """Acting pads each env's instruction to the batch's longest: masked tokens must not count."""
     policy = build_policy("cma").eval()

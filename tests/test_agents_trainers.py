@@ -198,7 +198,7 @@ def test_frozen_visual_features_are_stored_instead_of_images(tmp_path, frozen):
     ImitationTrainer(OmegaConf.structured(cfg)).fit(make_ctx(tmp_path, policy, benchmark))
     stored = load_round(tmp_path, 0)[0].obs
     assert "rgb" not in stored and "depth" not in stored
-    assert all(k.startswith("visual_feats/") for k in stored)
+    assert all(k.startswith("visual_feats/") for k in stored if k != "blocked")
     after = policy.visual_encoder.state_dict()
     assert torch.equal(before["rgb.weight"], after["rgb.weight"])  # frozen backbone untouched
     assert torch.equal(before["head.weight"], after["head.weight"]) == (frozen == "all")
@@ -220,7 +220,7 @@ def test_an_acting_round_runs_the_frozen_backbone_once_per_frame(tmp_path, async
                                num_episodes=6, description="collect", save=lambda: None)
     assert set(rows) == {2}  # the two environments' frames of a step, never an episode's again
     stored = [episodes[i].obs for i in range(len(episodes))]
-    assert all(set(obs) == {"visual_feats/rgb", "visual_feats/depth"} for obs in stored)
+    assert all(set(obs) == {"visual_feats/rgb", "visual_feats/depth", "blocked"} for obs in stored)
     assert policy.cache_visual(stored[0]) is stored[0]  # encoded once, never again
 
     # The same round played on raw frames and encoded afterwards: the same episodes and features.

@@ -38,6 +38,7 @@ def test_check_env_and_observation_contract(bench):
     assert obs["rgb"].shape == (32, 32, 3) and obs["rgb"].dtype == np.uint8
     assert obs["depth"].shape == (24, 24, 1) and obs["depth"].dtype == np.float32
     assert obs["instruction"] == bench.episodes("train")[0].instruction
+    assert obs["blocked"] == 0
     assert set(info) == {"expert_action", "geodesic_distance", "episode_id", "instruction_id"}
     top = env.render()
     assert top.dtype == np.uint8 and top.ndim == 3 and top.shape[2] == 3
@@ -59,6 +60,23 @@ def test_expert_succeeds_and_stop_fails(bench):
         stop.reset(options={"episode_index": index})
         *_, terminated, _, info = stop.step(0)
         assert terminated and info["metrics"]["sr"] == 0.0 and info["episode_id"] == ep.episode_id
+
+
+def test_blocked_says_a_forward_step_did_not_walk(bench):
+    """The bump sensor: 1 after a MOVE_FORWARD that moved less than half a step (into a wall, or
+    sliding a few centimetres along it), 0 after one that walked and after every other action."""
+    env = bench.make_env("train")
+    env.reset(seed=0)
+    seen = []
+    for _ in range(120):  # straight ahead until the room's wall, then on into it
+        before = env.sim.state.position.copy()
+        obs, *_ = env.step(1)
+        moved = float(np.hypot(*(env.sim.state.position - before)[[0, 2]]))
+        seen.append((moved, int(obs["blocked"])))
+    assert all(blocked == (moved < SMALL.forward_step / 2) for moved, blocked in seen)
+    assert seen[0][1] == 0 and seen[-1] == (0.0, 1)
+    obs, *_ = env.step(2)
+    assert obs["blocked"] == 0
 
 
 def test_truncation_at_max_steps(bench):

@@ -12,7 +12,8 @@ With ``room_head`` (not VLN-CE's; ``room_head.RoomHead``) the per-cell chance th
 the goal's room type joins the inputs of the first GRU and of step 4; with ``next_room`` too, the
 first GRU also reads the frame's share of each room type (which rooms it has walked through), h¹_t
 queries the instruction a second time for the next room on the way, and step 4 reads the per-cell
-chance that the frame shows that room's type.
+chance that the frame shows that room's type. With ``bump_sensor`` (not VLN-CE's either) the previous
+action of steps 1 and 4 is "MOVE_FORWARD, blocked" where the environment's ``blocked`` says so.
 With aux tasks under ``aux_fusion=attention`` the per-task belief GRUs take the second GRU's place
 and their fused state is h²_t. Only the data flow is VLN-CE's; sizes are the config's.
 """
@@ -67,7 +68,10 @@ class CMAPolicy(RecurrentPolicy):
         goal_cells = self.room_head.num_cells if self.room_head is not None else 0
         self.next_room = self.room_head is not None and self.room_head.next_type is not None
         shares = len(room_types) + 1 if self.next_room else 0
-        self.prev_action_embedding = nn.Embedding(num_actions + 1, int(cfg.prev_action_size))
+        self.bump_sensor = bool(cfg.bump_sensor)
+        # 0 at an episode's start, a + 1 after action a, num_actions + 1 after a blocked step
+        self.prev_action_embedding = nn.Embedding(num_actions + 1 + self.bump_sensor,
+                                                  int(cfg.prev_action_size))
         self.gru = nn.GRU(self.visual_size + int(cfg.prev_action_size) + goal_cells + shares, hidden)
         self.state_q = nn.Linear(hidden, half)
         self.text_k = nn.Linear(text_size, half)
@@ -103,7 +107,7 @@ class CMAPolicy(RecurrentPolicy):
         text, text_mask = instruction
         visual = self._encode_visual(obs, valid)
         embedded = torch.cat([self.visual_linear[m](visual[m][1]) for m in self.modalities], -1)
-        prev = self.prev_action_embedding((prev_action + 1) * not_done.long())
+        prev = self.prev_action_embedding(self._previous(obs, prev_action, not_done))
         new_state: dict[str, Any] = {"rnn": []}
         extras: dict[str, Any] = {}
         cells, shares = [], []
@@ -133,6 +137,15 @@ class CMAPolicy(RecurrentPolicy):
         if self.progress_monitor is not None:
             extras["progress"] = torch.tanh(self.progress_monitor(belief)).squeeze(-1)
         return PolicyOutput(self.action_head(belief), self._stack_state(new_state), belief, embedded, extras)
+
+    def _previous(self, obs: dict[str, Tensor], prev_action: Tensor, not_done: Tensor) -> Tensor:
+        token = (prev_action + 1) * not_done.long()
+        if not self.bump_sensor:
+            return token
+        if "blocked" not in obs:
+            raise UserError("policy.bump_sensor=true needs the environment's 'blocked' observation "
+                            "(env=rooms, env=vlnce); set policy.bump_sensor=false")
+        return torch.where(obs["blocked"].bool() & not_done, self.num_actions + 1, token)
 
     def supervised_losses(self, extras: dict[str, Tensor], obs: dict[str, Tensor], valid: Tensor
                           ) -> dict[str, Tensor]:

@@ -22,3 +22,4 @@ policy:
   visual_size: ${profile.cma.visual_size}
   visual_dropout: ${profile.cma.visual_dropout}
   room_head: ${profile.cma.room_head}
+  bump_sensor: ${profile.cma.bump_sensor}

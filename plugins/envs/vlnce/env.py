@@ -1,7 +1,9 @@
 """The gymnasium environment of VLN-CE on the mesh simulator (``gymnasium.make("vln/VLNCE-v0")``).
 
 Observation and info follow ``vln.interfaces``: ``rgb`` uint8 (H, W, 3), ``depth`` float32
-(H, W, 1) in [0, 1], ``instruction`` (a ``Text`` space whose charset is every character of the
+(H, W, 1) in [0, 1], ``blocked`` (1 when the last action was a MOVE_FORWARD that moved the agent less
+than half a step: a bump sensor, since a door jamb beside the body is outside the camera's view
+while it holds the agent), ``instruction`` (a ``Text`` space whose charset is every character of the
 split, so all sub-environments of a vector env share one space); info carries ``expert_action``,
 ``geodesic_distance``, ``episode_id``, ``instruction_id`` every step and ``metrics`` + ``path`` when
 the episode ends (``terminated`` on STOP, ``truncated`` at ``max_steps``).
@@ -40,6 +42,7 @@ from .config import SimSettings
 from .episodes import VLNEpisode, check_start
 from .simulator import (
     ACTION_NAMES,
+    MOVE_FORWARD,
     STOP,
     SceneSpec,
     SensorSpec,
@@ -95,6 +98,7 @@ class VLNCEEnv(gymnasium.Env):
         self.observation_space = spaces.Dict({
             "rgb": spaces.Box(0, 255, (*s.rgb_size, 3), np.uint8),
             "depth": spaces.Box(0.0, 1.0, (*s.depth_size, 1), np.float32),
+            "blocked": spaces.Discrete(2),
             "instruction": instruction_space(self.episodes),
         })
         self.action_space = spaces.Discrete(s.num_actions)
@@ -162,6 +166,7 @@ class VLNCEEnv(gymnasium.Env):
                 raise UserError(f"every episode of this env's shard is invalid (first: {self.skipped[0][1]})")
         self.steps = 0
         self.called_stop = False
+        self.blocked = False
         geo = self._geodesic()
         self.geodesics = [geo]
         return self._obs(), self._info(geo)
@@ -176,12 +181,15 @@ class VLNCEEnv(gymnasium.Env):
         prev = self.geodesics[-1]
         self.steps += 1
         collided = False
+        before = self.sim.state.position.copy()
         if action == STOP:
             self.called_stop = True
         else:
             collided = self.sim.step(action)
+        moved = self.sim.state.position - before
+        self.blocked = action == MOVE_FORWARD and math.hypot(moved[0], moved[2]) < s.forward_step / 2
         # Turns repeat the position: the metrics merge repeats; every action appends one.
-        if action != 1:
+        if action != MOVE_FORWARD:
             self.sim.state.path.append(self.sim.state.position.tolist())
         geo = self._geodesic()
         self.geodesics.append(geo)
@@ -204,7 +212,8 @@ class VLNCEEnv(gymnasium.Env):
 
     def _obs(self) -> dict[str, Any]:
         rgb, depth = self.sim.observe()
-        return {"rgb": rgb, "depth": depth, "instruction": self.episode.instruction}
+        return {"rgb": rgb, "depth": depth, "blocked": np.int64(self.blocked),
+                "instruction": self.episode.instruction}
 
     def _info(self, geo: float) -> dict[str, Any]:
         expert = STOP if self.called_stop else self.follower.next_action(self.goal)
