@@ -11,7 +11,10 @@ same start, the SR a goal picked at random would give with the same navigation
 stayed within 1 m of it before leaving it, and how often the episodes of one start that reached a
 goal reached the same one ("same goal per start": the share going to the start's most frequent
 goal, averaged over starts with at least 3 such episodes; ~1/3 for an agent that goes where each
-instruction says, 1.0 for one that takes a start's habitual route whatever it reads).
+instruction says, 1.0 for one that takes a start's habitual route whatever it reads). Last, the
+share of episodes that ran to the step limit without a STOP, and the share that did so held in
+place: the last ``HELD_STEPS`` positions all the same (walking into a door jamb, or turning on the
+spot).
 """
 
 from __future__ import annotations
@@ -30,6 +33,7 @@ from vln.plugins.envs.rooms.dataset import dataset_dir, spec_from_config
 from vln.plugins.envs.vlnce.episodes import read_json_gz
 
 SUCCESS_RADIUS = 3.0
+HELD_STEPS = 200
 
 
 def _followed(reference: np.ndarray, path: np.ndarray, tolerance: float = 1.0) -> float:
@@ -68,7 +72,7 @@ def analyse(run: Path, split: str) -> dict[str, float]:
         if not any(np.linalg.norm(goal - g) < 1e-3 for g in goals_of_start[_start(e)]):
             goals_of_start[_start(e)].append(goal)
     rows = [r for r in read_jsonl(run / EPISODES) if r["split"] == split]
-    success, wrong_goal, any_goal, followed, n_goals = [], [], [], [], []
+    success, wrong_goal, any_goal, followed, n_goals, limit, held = [], [], [], [], [], [], []
     reached_by_start: dict[tuple, list[int]] = defaultdict(list)
     for r in rows:
         e = episodes[str(r["episode_id"])]
@@ -84,6 +88,9 @@ def analyse(run: Path, split: str) -> dict[str, float]:
         wrong_goal.append(not ok and other <= SUCCESS_RADIUS)
         any_goal.append(ok or other <= SUCCESS_RADIUS)
         n_goals.append(len(goals))
+        limit.append(r["steps"] >= cfg.env.max_steps and not ok)
+        tail = np.array(r["path"][-HELD_STEPS:])
+        held.append(limit[-1] and bool((tail == tail[-1]).all()))
         if not ok:
             reference, path = np.array(e["reference_path"]), np.array(r["path"])
             followed.append(_followed(reference[:, [0, 2]], path[:, [0, 2]]))
@@ -96,6 +103,8 @@ def analyse(run: Path, split: str) -> dict[str, float]:
         "sr, goal picked at random": float(np.mean(any_goal) / np.mean(n_goals)),
         "failed: reference followed (median)": float(np.median(followed)) if followed else float("nan"),
         "same goal per start": float(np.mean(habit)) if habit else float("nan"),
+        "at the step limit": float(np.mean(limit)),
+        "held in place": float(np.mean(held)),
     }
 
 

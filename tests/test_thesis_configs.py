@@ -78,6 +78,8 @@ def test_embedded_rows(name, monkeypatch):
     if policy == "cma":
         assert cfg["policy"]["hidden_size"] == 256 and cfg["encoder"]["mode"] == "frozen"
         assert cfg["aux_fusion"] == "attention"
+        # the thesis's CMA is VLN-CE's: neither the default run's room head nor its bump sensor
+        assert (cfg["policy"]["room_head"], cfg["policy"]["bump_sensor"]) == (False, False)
     if name == "starter":
         assert "VLN_STARTER_CHECKPOINT" in cfg["checkpoint"]  # the error a missing one reports
     if name == "random":
@@ -120,6 +122,7 @@ def test_rxr_rows(name, monkeypatch, tmp_path):
                                            "roberta": "roberta-large"}[encoder]
     if policy == "cma":
         assert cfg["policy"]["hidden_size"] == 512
+        assert (cfg["policy"]["room_head"], cfg["policy"]["bump_sensor"]) == (False, False)
     if policy == "random":
         assert len(cfg["policy"]["probs"]) == 6  # RxR's action set has LOOK_UP / LOOK_DOWN
 
