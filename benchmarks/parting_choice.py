@@ -38,7 +38,7 @@ def greedy_actions(policy: Any, obs: dict[str, Any], expert: Any, text: str) -> 
 def main() -> None:
     import torch
     from fork_visibility import goals_by_start, on_route, other_goals
-    from train import checkpoint_args, trained
+    from train import checkpoint_args, observed, trained
 
     from vln.progress import progress
 
@@ -60,7 +60,7 @@ def main() -> None:
             actions: list[int] = []
             forks: dict[int, tuple[int, int]] = {}  # other goal -> (step, its expert's action there)
             while True:
-                for m in policy.modalities:
+                for m in observed(policy):
                     frames[m].append(obs[m])
                 actions.append(int(info["expert_action"]))
                 for i, (goal, follower, length) in enumerate(others):
