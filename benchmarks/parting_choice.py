@@ -38,7 +38,7 @@ def greedy_actions(policy: Any, obs: dict[str, Any], expert: Any, text: str) -> 
 def main() -> None:
     import torch
     from fork_visibility import goals_by_start, on_route, other_goals
-    from train import checkpoint_args, observed, trained
+    from train import checkpoint_args, trained
 
     from vln.progress import progress
 
@@ -60,8 +60,9 @@ def main() -> None:
             actions: list[int] = []
             forks: dict[int, tuple[int, int]] = {}  # other goal -> (step, its expert's action there)
             while True:
-                for m in observed(policy):
-                    frames[m].append(obs[m])
+                for k, v in obs.items():  # all of them: the policy picks what it reads
+                    if k != "instruction":
+                        frames[k].append(v)
                 actions.append(int(info["expert_action"]))
                 for i, (goal, follower, length) in enumerate(others):
                     if i not in forks and on_route(env, start, goal, length):

@@ -27,7 +27,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 def main() -> None:
     import torch
     from room_match import auc
-    from train import checkpoint_args, observed, teacher_forced, trained
+    from train import checkpoint_args, teacher_forced, trained
 
     from vln.errors import UserError
     from vln.plugins.envs.rooms.labels import RoomLabels
@@ -46,8 +46,9 @@ def main() -> None:
             frames: dict[str, list[np.ndarray]] = defaultdict(list)
             shares, actions, next_types = [], [], []
             while True:
-                for m in observed(policy):
-                    frames[m].append(obs[m])
+                for k, v in obs.items():  # all of them: the policy picks what it reads
+                    if k != "instruction":
+                        frames[k].append(v)
                 shares.append(obs["room_types"].reshape(-1, obs["room_types"].shape[-1]))
                 next_types.append(int(obs["next_type"]))
                 actions.append(int(info["expert_action"]))

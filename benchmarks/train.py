@@ -97,11 +97,6 @@ def trained(args: argparse.Namespace) -> tuple[Any, Any]:
     return benchmark, policy.eval()
 
 
-def observed(policy: Any) -> tuple[str, ...]:
-    """The observations a policy acts on besides the words: its cameras and the bump sensor."""
-    return (*policy.modalities, "blocked")
-
-
 def teacher_forced(policy: Any, obs: dict[str, Any], expert: Any, text: str) -> Any:
     """The policy's output at every step of one expert episode (``obs`` (T, 1, ...), ``expert``
     (T,) its actions), teacher-forced along it, reading ``text``."""

@@ -123,17 +123,16 @@ class TinyNavEnv(gym.Env):
     def step(self, action: int):
         action = int(action)
         self.steps += 1
-        self.blocked = False
+        before = (self.x, self.y)
         if action == 1:
             dx, dy = HEADINGS[self.h]
-            before = (self.x, self.y)
             self.x = min(max(self.x + dx, 0), SIZE - 1)
             self.y = min(max(self.y + dy, 0), SIZE - 1)
-            self.blocked = (self.x, self.y) == before
         elif action == 2:
             self.h = (self.h - 1) % 4
         elif action == 3:
             self.h = (self.h + 1) % 4
+        self.blocked = action == 1 and (self.x, self.y) == before
         self.path.append([float(self.x), 0.0, float(self.y)])
         terminated = action == 0
         truncated = not terminated and self.steps >= self.max_steps

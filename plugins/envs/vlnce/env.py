@@ -166,7 +166,6 @@ class VLNCEEnv(gymnasium.Env):
                 raise UserError(f"every episode of this env's shard is invalid (first: {self.skipped[0][1]})")
         self.steps = 0
         self.called_stop = False
-        self.blocked = False
         geo = self._geodesic()
         self.geodesics = [geo]
         return self._obs(), self._info(geo)
@@ -187,7 +186,7 @@ class VLNCEEnv(gymnasium.Env):
         else:
             collided = self.sim.step(action)
         moved = self.sim.state.position - before
-        self.blocked = action == MOVE_FORWARD and math.hypot(moved[0], moved[2]) < s.forward_step / 2
+        blocked = action == MOVE_FORWARD and math.hypot(moved[0], moved[2]) < s.forward_step / 2
         # Turns repeat the position: the metrics merge repeats; every action appends one.
         if action != MOVE_FORWARD:
             self.sim.state.path.append(self.sim.state.position.tolist())
@@ -205,14 +204,14 @@ class VLNCEEnv(gymnasium.Env):
             info["path"] = [list(p) for p in self.sim.state.path]
             info["metrics"] = self._metrics()
             info["steps"] = self.steps
-        return self._obs(), float(reward), terminated, truncated, info
+        return self._obs(blocked), float(reward), terminated, truncated, info
 
     def _geodesic(self) -> float:
         return float(self.sim.grid.geodesic_distance(self.sim.state.position, self.goal))
 
-    def _obs(self) -> dict[str, Any]:
+    def _obs(self, blocked: bool = False) -> dict[str, Any]:
         rgb, depth = self.sim.observe()
-        return {"rgb": rgb, "depth": depth, "blocked": np.int64(self.blocked),
+        return {"rgb": rgb, "depth": depth, "blocked": np.int64(blocked),
                 "instruction": self.episode.instruction}
 
     def _info(self, geo: float) -> dict[str, Any]:
