@@ -7,7 +7,8 @@ Figures: training frames/s (the trainers' own update, ``imitation.Learner.update
 forward over a batch of whole expert episodes, inflection-weighted loss, backward, Adam step;
 frames = real steps, padding excluded) and the peak RSS of a process that trains at each batch
 size; then evaluation episodes/s and steps/s (greedy decoding, every metric) with 1 and 2
-environment processes and with 8 environments in this process (the default), for the policy of
+environment processes and with 8 environments in this process (the default), and the last again
+with the env's shortest-path expert computed at every step, as before evaluation skipped it, for the policy of
 ``--checkpoint`` (a trained agent stops where it thinks the goal is; an untrained one wanders to
 the 500-step limit, so without a checkpoint only steps/s is meaningful). Each batch size runs in
 its own process so its peak RSS is its own. The components are the composed default config of
@@ -258,14 +259,18 @@ def main() -> None:
     print(f"| eval envs | {split} episodes/s | steps/s | ratio | SR |")
     print("|---|---:|---:|---:|---:|")
     base = None
-    for num_envs, async_envs in ((1, True), (2, True), (8, False)):
+    rows = ((1, True, False), (2, True, False), (8, False, False), (8, False, True))
+    for num_envs, async_envs, expert in rows:
+        # evaluation skips the env's expert unless the policy reads it: the last row pretends it
+        # does (CMA ignores the extra input), which is what every evaluation cost before
+        policy.uses_expert = expert
         start = time.perf_counter()
         summary, records = evaluate(policy, benchmark, split, num_envs=num_envs, async_envs=async_envs,
                                     max_episodes=args.eval_episodes)
         seconds = time.perf_counter() - start
         steps = sum(r["steps"] for r in records)
         base = base or len(records) / seconds
-        where = "processes" if async_envs else "in this process"
+        where = ("processes" if async_envs else "in this process") + (", expert followed" if expert else "")
         print(f"| {num_envs} ({where}) | {len(records) / seconds:.2f} | {steps / seconds:.0f} | "
               f"{len(records) / seconds / base:.2f} | {summary['sr']:.3f} |", flush=True)
 

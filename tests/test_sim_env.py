@@ -8,10 +8,12 @@ import pytest
 from gymnasium.utils.env_checker import check_env
 from sim_helpers import simple_room_dataset
 
+from vln.evaluation import evaluate
 from vln.plugins.envs.vlnce import VLNCEConfig, make_benchmark, register_envs
 from vln.plugins.envs.vlnce.benchmark import VLNCEBenchmark
 from vln.plugins.envs.vlnce.config import SimSettings
 from vln.plugins.envs.vlnce.env import ENV_ID, VLNCEEnv
+from vln.plugins.policies.baselines import OraclePolicy, RandomPolicy
 
 SMALL = SimSettings.from_preset("r2r", rgb_size=(32, 32), depth_size=(24, 24))
 
@@ -77,6 +79,38 @@ def test_blocked_says_a_forward_step_did_not_walk(bench):
     assert seen[0][1] == 0 and seen[-1] == (0.0, 1)
     obs, *_ = env.step(2)
     assert obs["blocked"] == 0
+
+
+def test_evaluation_skips_the_expert_where_the_policy_does_not_read_it(bench):
+    """The expert's path search is a third of an evaluation step; without it, the same actions
+    must give the same episode, and the oracle (which reads it) must still get it."""
+    actions = [1, 1, 2, 1, 3, 1, 1, 0]
+    ends = []
+    for expert in (True, False):
+        env = bench.make_env("val_seen")
+        env.expert = expert
+        _, info = env.reset(seed=0)
+        assert ("expert_action" in info) == expert
+        for action in actions:
+            *_, terminated, _, info = env.step(action)
+            assert ("expert_action" in info) == expert
+        assert terminated
+        ends.append((info["metrics"], info["path"]))
+    assert ends[0] == ends[1]
+
+    made = []
+
+    class Watched(VLNCEBenchmark):
+        def make_env(self, split, **kwargs):
+            made.append(super().make_env(split, **kwargs))
+            return made[-1]
+
+    watched = Watched(bench.episodes_dir, bench.scenes_dir, settings=SMALL, eval_splits=("val_seen",))
+    oracle, _ = evaluate(OraclePolicy(4, 0), watched, "val_seen", num_envs=2, async_envs=False)
+    assert oracle["sr"] == 1.0 and all(env.expert for env in made)
+    made.clear()
+    evaluate(RandomPolicy(4, 0, [], seed=0), watched, "val_seen", num_envs=2, async_envs=False)
+    assert made and not any(env.expert for env in made)
 
 
 def test_truncation_at_max_steps(bench):
