@@ -46,10 +46,13 @@ class DaggerConfig:
     lr: float = 1e-3
     inflection_weight: float = 3.2
     grad_clip: float = 0.0
-    num_envs: int = 1
-    async_envs: bool = True
+    # eight environments in the trainer's process: the policy acts on their frames as one batch, so
+    # the β = 0.5 round takes half the time (benchmarks/README.md, "Collection")
+    num_envs: int = 8
+    async_envs: bool = False
     keep_data: bool = False
-    room_head_pretrain: int = 1000  # as imitation's, on the first round's episodes
+    # as imitation's, on the first round's episodes; its loss levels off by ~500 updates
+    room_head_pretrain: int = 500
 
 
 def _il_trainer(module: str) -> Callable[..., Any]:

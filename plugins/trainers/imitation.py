@@ -191,7 +191,10 @@ def collect_dataset(ctx: TrainContext, cfg: Any, *, iteration: int, beta: float,
     shutil.rmtree(directory, ignore_errors=True)  # what a run killed mid-round left
     policy = ctx.policy
     seed = int(ctx.seed) * 1000 + iteration
-    envs = make_vector_env(ctx.benchmark, ctx.benchmark.train_split, int(cfg.num_envs), seed=seed,
+    # no more environments than episodes to play or to shard the split over
+    split_size = len(ctx.benchmark.episodes(ctx.benchmark.train_split))
+    num_envs = max(1, min(int(cfg.num_envs), num_episodes, split_size))
+    envs = make_vector_env(ctx.benchmark, ctx.benchmark.train_split, num_envs, seed=seed,
                            shuffle=True, asynchronous=None if cfg.async_envs else False)
     generator = torch.Generator().manual_seed(seed)
     frozen = bool(getattr(policy, "visual_frozen", False))
