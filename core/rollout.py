@@ -414,7 +414,8 @@ def _pad_rows(rows: Sequence[tuple[torch.Tensor, torch.Tensor]]) -> tuple[torch.
 def run_episodes(policy: Any, envs: gymnasium.vector.VectorEnv, quotas: Sequence[int], *, beta: float = 0.0,
                  deterministic: bool = False, generator: torch.Generator | None = None,
                  seed: int | None = None, keep_obs: bool = True, keep_step_infos: bool = False,
-                 encode_obs: Callable[[dict[str, torch.Tensor]], dict[str, torch.Tensor]] | None = None
+                 encode_obs: Callable[[dict[str, torch.Tensor]], dict[str, torch.Tensor]] | None = None,
+                 detour: float = 0.0, detours: Sequence[Sequence[int]] = ()
                  ) -> Iterator[tuple[int, int, Rollout]]:
     """Play ``quotas[i]`` episodes on sub-environment i; yield ``(i, k, episode)`` as each k-th ends.
 
@@ -426,6 +427,13 @@ def run_episodes(policy: Any, envs: gymnasium.vector.VectorEnv, quotas: Sequence
     episode records in their place: a frozen visual encoder's features, computed once per frame
     rather than once to act and again to store. Where the policy does not run (beta = 1) the raw
     observations are recorded, and a caller encodes whole episodes in larger batches.
+
+    ``detour`` is the probability per step that a sub-environment starts one of ``detours`` (action
+    sequences, one drawn at random), executed whatever the policy or the expert chose; never at an
+    episode's first step. It is noise in the collected data (DART, Laskey et al. 2017) of a kind
+    the expert's own paths never show: a turn and a few steps forward off the route meet a door
+    jamb or a wall, and the stored episodes hold those blocked steps labelled with the expert's way
+    back. Episodes record what was executed.
     """
     N = envs.num_envs
     if len(quotas) != N:
@@ -463,6 +471,7 @@ def run_episodes(policy: Any, envs: gymnasium.vector.VectorEnv, quotas: Sequence
     prev_action = torch.zeros(N, dtype=torch.long, device=device)
     not_done = torch.zeros(N, dtype=torch.bool, device=device)
     pending = np.zeros(N, dtype=bool)  # NEXT_STEP: this sub-env resets (ignoring its action) next step
+    scripts: list[list[int]] = [[] for _ in range(N)]  # what is left of each sub-env's detour
 
     while any(current[i] is not None or (pending[i] and remaining[i] > 0) for i in range(N)):
         recorded = obs
@@ -495,6 +504,18 @@ def run_episodes(policy: Any, envs: gymnasium.vector.VectorEnv, quotas: Sequence
             if beta > 0.0:
                 use_expert = torch.rand(N, generator=generator).to(device) < beta
                 actions = torch.where(use_expert & (experts >= 0), experts, actions)
+        if detour > 0.0:
+            starts = (torch.rand(N, generator=generator) < detour).tolist()
+            picks = torch.randint(len(detours), (N,), generator=generator).tolist()
+            actions = actions.clone()
+            for i in range(N):
+                if current[i] is None or not bool(not_done[i]):
+                    scripts[i] = []
+                    continue
+                if not scripts[i] and starts[i]:
+                    scripts[i] = list(detours[picks[i]])
+                if scripts[i]:
+                    actions[i] = scripts[i].pop(0)
         if bool((use_expert & acting & (experts == MISSING_EXPERT)).any()):
             raise UserError("beta > 0 needs the environment's info['expert_action'] at every step")
         actions_np = actions.cpu().numpy()

@@ -14,7 +14,7 @@ from gymnasium.vector import AutoresetMode
 from vln.errors import UserError
 from vln.evaluation import evaluate, write_rxr_predictions
 from vln.plugins.policies.baselines import OraclePolicy
-from vln.rollout import Rollout, collect, load_episodes, make_vector_env, save_episodes
+from vln.rollout import Rollout, collect, load_episodes, make_vector_env, run_episodes, save_episodes, spread
 
 single_thread = pytest.fixture(autouse=True)(one_thread)
 
@@ -53,6 +53,30 @@ def test_collect_shapes_masks_and_expert_labels():
     # columns are (sub-env, episode) ordered: env 0 plays train episodes 0, 2, 4; env 1 plays 1, 3
     assert [i["episode_id"] for i in r.infos] == ["t0", "t2", "t4", "t1", "t3"]
     assert r.instructions[1] == benchmark.episodes("train")[2].instruction
+
+
+def _episodes(benchmark, n, **kw):
+    envs = make_vector_env(benchmark, "train", 2)
+    try:
+        return [ep for _, _, ep in run_episodes(OraclePolicy(4, 0), envs, spread(n, 2), beta=1.0, seed=0,
+                                                generator=torch.Generator().manual_seed(0), **kw)]
+    finally:
+        envs.close()
+
+
+def test_detours_are_executed_recorded_and_labelled_by_the_expert():
+    """A detour overrides the acting expert from the episode's second step; what was executed is
+    what the episode records, and the labels stay the expert's (the way back)."""
+    benchmark = TinyNav(max_steps=10)
+    for ep in _episodes(benchmark, 4, detour=1.0, detours=[[2, 1, 1]]):
+        actions, expert = ep.actions[:, 0].tolist(), ep.expert_actions[:, 0].tolist()
+        assert len(actions) == 10 and ep.infos[-1]["metrics"]["sr"] == 0.0  # never the expert's STOP
+        assert actions[0] == expert[0] and actions[1:] == ([2, 1, 1] * 3)[:9]
+        assert actions != expert
+    noisy = [_episodes(benchmark, 6, detour=0.3, detours=[[2, 1], [3, 1, 1]]) for _ in range(2)]
+    assert [ep.actions.tolist() for ep in noisy[0]] == [ep.actions.tolist() for ep in noisy[1]]
+    assert any(ep.actions.tolist() != ep.expert_actions.tolist() for ep in noisy[0])
+    assert all(ep.actions.tolist() == ep.expert_actions.tolist() for ep in _episodes(benchmark, 6))
 
 
 @pytest.mark.parametrize("mode", [AutoresetMode.SAME_STEP, AutoresetMode.DISABLED])

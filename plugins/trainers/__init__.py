@@ -27,6 +27,10 @@ class ImitationConfig:
     # trainer's, faster on 2 cores with a frozen pretrained encoder (benchmarks/README.md, "Collection")
     async_envs: bool = True
     keep_data: bool = False  # keep the collected episodes (<run_dir>/trainer_data) after training
+    # probability per step of a detour while collecting: a turn and detour_steps MOVE_FORWARDs
+    # whatever the expert says (blocked steps and recoveries in the data; vln.rollout.run_episodes)
+    detour: float = 0.0
+    detour_steps: int = 4
     # updates of the policy's room head alone (policy.room_head) on 64 frames of the first
     # collected episodes each, before the first epoch; 0: none
     room_head_pretrain: int = 1000
@@ -51,6 +55,8 @@ class DaggerConfig:
     num_envs: int = 8
     async_envs: bool = False
     keep_data: bool = False
+    detour: float = 0.0  # as imitation's
+    detour_steps: int = 4
     # as imitation's, on the first round's episodes; its loss levels off by ~500 updates
     room_head_pretrain: int = 500
 

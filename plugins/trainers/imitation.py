@@ -47,6 +47,7 @@ from vln.io import atomic_write_json
 from vln.plugins.auxtasks import fusion_entropy_coef
 from vln.plugins.auxtasks.objective import aux_objective
 from vln.plugins.auxtasks.progress import progress_target
+from vln.plugins.envs.vlnce.simulator import MOVE_FORWARD, TURN_LEFT, TURN_RIGHT
 from vln.plugins.trainers.optimizer import adam
 from vln.progress import progress
 from vln.rollout import (
@@ -211,7 +212,8 @@ def collect_dataset(ctx: TrainContext, cfg: Any, *, iteration: int, beta: float,
     try:
         with progress(num_episodes, description) as bar:
             for _, _, episode in run_episodes(policy, envs, spread(num_episodes, envs.num_envs), beta=beta,
-                                              generator=generator, seed=seed,
+                                              generator=generator, seed=seed, detour=float(cfg.detour),
+                                              detours=detours(int(cfg.detour_steps)),
                                               encode_obs=policy.encode_frames if frozen else None):
                 if frozen:  # the frames the policy did not act on, encoded here in batches
                     cached = policy.cache_visual({k: v.to(ctx.device) for k, v in episode.obs.items()})
@@ -228,6 +230,11 @@ def collect_dataset(ctx: TrainContext, cfg: Any, *, iteration: int, beta: float,
         policy.train(was_training)
     atomic_write_json(directory / "complete.json", {"parts": names, "episodes": num_episodes, "beta": beta})
     return Aggregate([EpisodeFile(directory / name) for name in names])
+
+
+def detours(steps: int) -> list[list[int]]:
+    """A turn either way, then ``steps`` MOVE_FORWARDs (the VLN action ids of ``vln.interfaces``)."""
+    return [[turn] + [MOVE_FORWARD] * steps for turn in (TURN_LEFT, TURN_RIGHT)]
 
 
 def episode_summary(episodes: Aggregate, prefix: str) -> dict[str, float]:
