@@ -73,6 +73,10 @@ def test_beta_is_p_to_the_iteration():
     assert [beta_schedule(1.0, i) for i in range(3)] == [1.0, 1.0, 1.0]
     with pytest.raises(UserError, match=r"\[0, 1\]"):
         _dagger(p=1.5)
+    with pytest.raises(UserError, match=r"trainer.detour must be in \[0, 1\]"):
+        _dagger(detour=1.5)
+    with pytest.raises(UserError, match=r"detour_steps >= 1"):
+        _dagger(detour_steps=0)
 
 
 def test_imitation_loss_decreases_and_checkpoints_every_epoch(tmp_path):

@@ -17,7 +17,7 @@ from typing import Any
 
 from vln.errors import UserError
 from vln.interfaces import TrainContext
-from vln.plugins.trainers.imitation import Aggregate, Learner, collect_dataset, episode_summary
+from vln.plugins.trainers.imitation import Aggregate, Learner, check_detour, collect_dataset, episode_summary
 
 
 def beta_schedule(p: float, iteration: int) -> float:
@@ -32,6 +32,7 @@ class DaggerTrainer:
         if int(cfg.iterations) < 1 or int(cfg.update_size) < 1:
             raise UserError(f"trainer.iterations and trainer.update_size must be >= 1, got "
                             f"{cfg.iterations} and {cfg.update_size}")
+        check_detour(cfg)
         self.cfg = cfg
 
     def fit(self, ctx: TrainContext) -> None:

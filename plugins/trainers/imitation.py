@@ -237,6 +237,13 @@ def detours(steps: int) -> list[list[int]]:
     return [[turn] + [MOVE_FORWARD] * steps for turn in (TURN_LEFT, TURN_RIGHT)]
 
 
+def check_detour(cfg: Any) -> None:
+    """At construction, so a bad value fails before minutes of collection."""
+    if not 0.0 <= float(cfg.detour) <= 1.0 or int(cfg.detour_steps) < 1:
+        raise UserError(f"trainer.detour must be in [0, 1] and trainer.detour_steps >= 1, got {cfg.detour} "
+                        f"and {cfg.detour_steps}")
+
+
 def episode_summary(episodes: Aggregate, prefix: str) -> dict[str, float]:
     """Mean final metrics of collected episodes (how well the acting mixture did)."""
     columns: dict[str, list[float]] = {}
@@ -438,6 +445,7 @@ class Learner:
 
 class ImitationTrainer:
     def __init__(self, cfg: Any) -> None:
+        check_detour(cfg)
         self.cfg = cfg
 
     def fit(self, ctx: TrainContext) -> None:
