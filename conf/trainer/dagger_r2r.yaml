@@ -12,3 +12,4 @@ epochs: 4
 batch_size: 5
 lr: 2.5e-4
 inflection_weight: 3.2
+detour: 0.0  # VLN-CE's rounds have no detours

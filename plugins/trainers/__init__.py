@@ -55,8 +55,10 @@ class DaggerConfig:
     num_envs: int = 8
     async_envs: bool = False
     keep_data: bool = False
-    detour: float = 0.0  # as imitation's
-    detour_steps: int = 4
+    # as imitation's: a detour at 1 step in 20, of a turn and 6 steps forward, gives the rounds
+    # ~10 times the blocked steps (docs/agents.md, "Detours")
+    detour: float = 0.05
+    detour_steps: int = 6
     # as imitation's, on the first round's episodes; its loss levels off by ~500 updates
     room_head_pretrain: int = 500
 
