@@ -55,8 +55,8 @@ class DaggerConfig:
     num_envs: int = 8
     async_envs: bool = False
     keep_data: bool = False
-    # as imitation's: a detour at 1 step in 20, of a turn and 6 steps forward, gives the rounds
-    # ~10 times the blocked steps (docs/agents.md, "Detours")
+    # as imitation's: a detour at 1 step in 20, a turn and 6 steps forward, puts 179 blocked steps
+    # into 80 expert episodes, against 5 without (docs/agents.md, "Detours")
     detour: float = 0.05
     detour_steps: int = 6
     # as imitation's, on the first round's episodes; its loss levels off by ~500 updates
