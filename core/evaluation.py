@@ -50,7 +50,7 @@ def evaluate(policy: Any, benchmark: Any, split: str, *, num_envs: int = 1, asyn
     envs = make_vector_env(benchmark, split, num_envs, seed=seed, shuffle=False,
                            asynchronous=None if async_envs else False)
     if not getattr(policy, "uses_expert", False):
-        envs.set_attr("expert", False)  # VLNCEEnv's expert is a third of a step
+        envs.set_attr("compute_expert", False)  # VLNCEEnv's expert is a third of a step
     successes, played = 0.0, 0
     try:
         with progress(total, f"eval {split}") as bar:

@@ -10,8 +10,8 @@ Observation contract of the VLN environments (``env=rooms``, ``env=vlnce``):
        ``blocked`` int 0/1 (the last MOVE_FORWARD moved less than half a step: a bump sensor, not
        VLN-CE's), ``instruction`` str (a gymnasium ``Text`` space).
   info every step (and at reset): ``expert_action`` int (shortest-path follower; left out when
-       the env's ``expert`` attribute is False, as evaluation sets it for policies that do not
-       read it), ``geodesic_distance`` float (metres to goal), ``episode_id`` str,
+       the env's ``compute_expert`` attribute is False, as evaluation sets it for policies that
+       do not read it), ``geodesic_distance`` float (metres to goal), ``episode_id`` str,
        ``instruction_id`` str.
   info at episode end (``terminated`` on STOP, ``truncated`` at ``max_steps``): ``metrics``
        dict (ne, sr, os, pl, spl, ndtw, sdtw) and ``path`` list of [x, y, z].

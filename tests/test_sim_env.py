@@ -88,7 +88,7 @@ def test_evaluation_skips_the_expert_where_the_policy_does_not_read_it(bench):
     ends = []
     for expert in (True, False):
         env = bench.make_env("val_seen")
-        env.expert = expert
+        env.compute_expert = expert
         _, info = env.reset(seed=0)
         assert ("expert_action" in info) == expert
         for action in actions:
@@ -107,10 +107,10 @@ def test_evaluation_skips_the_expert_where_the_policy_does_not_read_it(bench):
 
     watched = Watched(bench.episodes_dir, bench.scenes_dir, settings=SMALL, eval_splits=("val_seen",))
     oracle, _ = evaluate(OraclePolicy(4, 0), watched, "val_seen", num_envs=2, async_envs=False)
-    assert oracle["sr"] == 1.0 and all(env.expert for env in made)
+    assert oracle["sr"] == 1.0 and all(env.compute_expert for env in made)
     made.clear()
     evaluate(RandomPolicy(4, 0, [], seed=0), watched, "val_seen", num_envs=2, async_envs=False)
-    assert made and not any(env.expert for env in made)
+    assert made and not any(env.compute_expert for env in made)
 
 
 def test_truncation_at_max_steps(bench):

@@ -6,9 +6,10 @@ than half a step: a bump sensor, since a door jamb beside the body is outside th
 while it holds the agent), ``instruction`` (a ``Text`` space whose charset is every character of the
 split, so all sub-environments of a vector env share one space); info carries ``expert_action``,
 ``geodesic_distance``, ``episode_id``, ``instruction_id`` every step and ``metrics`` + ``path`` when
-the episode ends (``terminated`` on STOP, ``truncated`` at ``max_steps``). ``expert = False`` (what
-evaluation sets, ``envs.set_attr("expert", False)``, for a policy that does not read the expert)
-leaves ``expert_action`` out: the follower's path search is a third of an evaluation step.
+the episode ends (``terminated`` on STOP, ``truncated`` at ``max_steps``). ``compute_expert =
+False`` (what evaluation sets, ``envs.set_attr("compute_expert", False)``, for a policy that does
+not read the expert) leaves ``expert_action`` out: the follower's path search is a third of an
+evaluation step.
 
 Reward (for RL trainers; VLN-CE's imitation learners ignore it): the reduction of the geodesic
 distance to the goal each step, plus ``slack_reward`` per step and ``success_reward`` on a
@@ -96,7 +97,7 @@ class VLNCEEnv(gymnasium.Env):
         self.skip_invalid = skip_invalid
         self.skipped: list[tuple[str, str]] = []
         self.render_mode = render_mode
-        self.expert = True
+        self.compute_expert = True
         self.sensors = SensorSpec(s.rgb_size, s.depth_size, s.hfov, s.min_depth, s.max_depth, s.sensor_height)
         self.observation_space = spaces.Dict({
             "rgb": spaces.Box(0, 255, (*s.rgb_size, 3), np.uint8),
@@ -220,7 +221,7 @@ class VLNCEEnv(gymnasium.Env):
     def _info(self, geo: float) -> dict[str, Any]:
         info: dict[str, Any] = {"geodesic_distance": geo, "episode_id": self.episode.episode_id,
                                 "instruction_id": self.episode.instruction_id}
-        if self.expert:
+        if self.compute_expert:
             info["expert_action"] = int(STOP if self.called_stop else self.follower.next_action(self.goal))
         return info
 
