@@ -99,8 +99,8 @@ def test_imitation_loss_decreases_and_checkpoints_every_epoch(tmp_path):
 def test_dagger_aggregates_rounds_with_decaying_beta(tmp_path):
     benchmark = TinyNav(train=32)
     logger = ListLogger()
-    _dagger(iterations=3, keep_data=True).fit(make_ctx(tmp_path, build_policy("seq2seq"), benchmark,
-                                                       logger=logger))
+    _dagger(iterations=3, keep_data=True, detour=0.0).fit(make_ctx(tmp_path, build_policy("seq2seq"),
+                                                                    benchmark, logger=logger))
     assert logger.series("dagger/beta") == [1.0, 0.5, 0.25]
     assert logger.series("dagger/episodes") == [8.0, 16.0, 24.0]
     rounds = [load_round(tmp_path, i) for i in range(3)]
@@ -212,7 +212,7 @@ def test_frozen_visual_features_are_stored_instead_of_images(tmp_path, frozen):
 @pytest.mark.parametrize("async_envs", [True, False])
 def test_an_acting_round_runs_the_frozen_backbone_once_per_frame(tmp_path, async_envs):
     """A DAgger round stores the features the policy acted on instead of encoding its frames again."""
-    from vln.plugins.trainers.imitation import collect_dataset
+    from vln.plugins.trainers.imitation import collect_dataset, detours
     from vln.rollout import make_vector_env, run_episodes
 
     benchmark = TinyNav(train=8)
@@ -231,7 +231,8 @@ def test_an_acting_round_runs_the_frozen_backbone_once_per_frame(tmp_path, async
     seed = 1  # collect_dataset's: the run's seed (0) * 1000 + the round
     envs = make_vector_env(benchmark, benchmark.train_split, 2, seed=seed, shuffle=True, asynchronous=False)
     generator = torch.Generator().manual_seed(seed)
-    raw = list(run_episodes(policy.eval(), envs, [3, 3], beta=0.5, generator=generator, seed=seed))
+    raw = list(run_episodes(policy.eval(), envs, [3, 3], beta=0.5, generator=generator, seed=seed,
+                            detour=cfg.detour, detours=detours(cfg.detour_steps)))  # the default's
     envs.close()
     by_order = sorted(zip(stored, episodes.infos, strict=True), key=lambda e: str(e[1]["episode_id"]))
     replayed = sorted(((policy.cache_visual(ep.obs), ep.infos[0]) for _, _, ep in raw),
