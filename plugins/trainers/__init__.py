@@ -30,7 +30,7 @@ class ImitationConfig:
     # probability per step of a detour while collecting: a turn and detour_steps MOVE_FORWARDs
     # whatever the expert says (blocked steps and recoveries in the data; vln.rollout.run_episodes)
     detour: float = 0.0
-    detour_steps: int = 4
+    detour_steps: int = 6
     # updates of the policy's room head alone (policy.room_head) on 64 frames of the first
     # collected episodes each, before the first epoch; 0: none
     room_head_pretrain: int = 1000
@@ -56,7 +56,8 @@ class DaggerConfig:
     async_envs: bool = False
     keep_data: bool = False
     # as imitation's: a detour at 1 step in 20, a turn and 6 steps forward, puts 179 blocked steps
-    # into 80 expert episodes, against 5 without (docs/agents.md, "Detours")
+    # into 80 expert episodes, against 5 without (docs/agents.md, "A new host, a faster default,
+    # and detours")
     detour: float = 0.05
     detour_steps: int = 6
     # as imitation's, on the first round's episodes; its loss levels off by ~500 updates
