@@ -8,8 +8,9 @@ The checkpoint's room head (``policy.room_head``) is scored on every frame: the 
 mostly (> 1/2) of one class whose most likely class is that one; the share of episodes whose
 goal-room type it names; the AUC of its ``p_goal`` at telling cells mostly of the goal's room
 type from the others; and, for a head with ``next_room``, the share of steps at which the policy
-names the type of the next room on the way (the label ``next_type``). Overrides are those the
-checkpoint's run was started with.
+names the type of the next room on the way (the label ``next_type``); for one with
+``first_turn``, the share of episodes whose first turn it names from the words (``first_turn``).
+Overrides are those the checkpoint's run was started with.
 """
 
 from __future__ import annotations
@@ -39,7 +40,7 @@ def main() -> None:
         raise UserError(f"{args.checkpoint}: the policy of this config has no room head (policy.room_head)")
     env = RoomLabels(benchmark.make_env(args.split), benchmark.room_label_grid)
     count = min(args.episodes, len(env.unwrapped.episodes))
-    cell_hits, cells, goal_hits, next_hits, steps, scores, labels = 0, 0, 0, 0, 0, [], []
+    cell_hits, cells, goal_hits, next_hits, turn_hits, steps, scores, labels = 0, 0, 0, 0, 0, 0, [], []
     with progress(count, "expert episodes") as bar, torch.no_grad():
         for _ in range(count):
             obs, info = env.reset()
@@ -68,6 +69,8 @@ def main() -> None:
             cells += int(clear.sum())
             goal = int(obs["goal_type"])
             goal_hits += int(int(out["goal_type"][0].argmax()) == goal)
+            if "first_turn" in out:
+                turn_hits += int(int(out["first_turn"][0].argmax()) == int(obs["first_turn"]))
             scores.append(out["p_goal"][:, 0].flatten().numpy())
             labels.append(target[..., goal].flatten() > 0.5)
             bar.advance()
@@ -79,7 +82,9 @@ def main() -> None:
           f"p_goal AUC for cells of the goal's room type "
           f"{auc(torch.from_numpy(np.concatenate(scores)), torch.from_numpy(np.concatenate(labels))):.3f}"
           + (f"; next room's type named at {next_hits / steps:.3f} of {steps} steps"
-             if policy.room_head.next_type is not None else ""))
+             if policy.room_head.next_type is not None else "")
+          + (f"; first turn named in {turn_hits / count:.3f} of episodes"
+             if policy.room_head.first_turn is not None else ""))
 
 
 if __name__ == "__main__":

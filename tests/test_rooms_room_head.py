@@ -86,20 +86,41 @@ def test_the_next_room_label_is_the_room_the_expert_walks_into_next(tiny_dataset
     assert hits / steps > 0.95
 
 
+def test_the_first_turn_label_is_the_way_the_expert_turns_before_its_first_step(tiny_dataset):  # noqa: F811
+    """``first_turn`` names the side the expert turns to before it walks (none where it walks
+    straight on), the same at every step of the episode; evaluation splits do not carry it."""
+    env = _bench(tiny_dataset).make_env("train")
+    agree = 0
+    for _ in range(12):
+        obs, info = env.reset()
+        label, turned = int(obs["first_turn"]), []
+        while info["expert_action"] != 1:  # MOVE_FORWARD
+            turned.append(int(info["expert_action"]))
+            obs, _, _, _, info = env.step(info["expert_action"])
+            assert int(obs["first_turn"]) == label
+        degrees = 15 * (turned.count(2) - turned.count(3))  # TURN_LEFT, TURN_RIGHT
+        want = 0 if abs(degrees) < 45 else 3 if abs(degrees) >= 135 else 1 if degrees > 0 else 2
+        agree += (label == want) or (label == 3 and abs(degrees) >= 120)
+    assert agree >= 10
+    assert "first_turn" not in _bench(tiny_dataset).make_env("val_unseen").reset(seed=0)[0]
+
+
 def test_room_head_is_on_where_labels_are_and_asked_for_otherwise(tiny_dataset):  # noqa: F811
     assert _policy(_bench(tiny_dataset)).room_head is not None
     assert _policy(_bench(tiny_dataset, room_labels=0)).room_head is None
     assert _policy(_bench(tiny_dataset), room_head=False).room_head is None
     with pytest.raises(UserError, match="policy.room_head=true needs RGB and room labels"):
         _policy(_bench(tiny_dataset, room_labels=0), room_head=True)
-    with pytest.raises(UserError, match="policy.next_room=true needs the room head"):
-        _policy(_bench(tiny_dataset), room_head=False, next_room=True)
+    for name in ("next_room", "first_turn"):
+        with pytest.raises(UserError, match=f"policy.{name}=true needs the room head"):
+            _policy(_bench(tiny_dataset), room_head=False, **{name: True})
 
 
-@pytest.mark.parametrize("next_room", [False, True])
-def test_room_head_learns_the_labels_and_the_policy_reads_it(tiny_dataset, next_room):  # noqa: F811
+@pytest.mark.parametrize("words", [(), ("next_room",), ("first_turn",)])
+def test_room_head_learns_the_labels_and_the_policy_reads_it(tiny_dataset, words):  # noqa: F811
     bench = _bench(tiny_dataset, resolution=36)
-    policy = _policy(bench, next_room=next_room)
+    next_room = "next_room" in words
+    policy = _policy(bench, next_room=next_room, first_turn="first_turn" in words)
     envs = make_vector_env(bench, "train", 1, seed=0)
     try:
         episodes = [collect(policy, envs, 2, beta=1.0, generator=torch.Generator().manual_seed(i), seed=i)
@@ -112,7 +133,8 @@ def test_room_head_learns_the_labels_and_the_policy_reads_it(tiny_dataset, next_
     p_goal = out.extras["p_goal"]
     assert p_goal.shape == (*batch.valid.shape, 16) and bool(((p_goal >= 0) & (p_goal <= 1)).all())
     losses = policy.supervised_losses(out.extras, batch.obs, batch.valid)
-    assert set(losses) == {"room_types", "goal_type"} | ({"next_type"} if next_room else set())
+    named = {"next_room": "next_type", "first_turn": "first_turn"}
+    assert set(losses) == {"room_types", "goal_type", *(named[w] for w in words)}
     assert all(bool(torch.isfinite(v)) for v in losses.values())
     before = sum(float(v.detach()) for v in losses.values())
     optimizer = torch.optim.Adam(policy.parameters(), lr=3e-3)
@@ -133,6 +155,13 @@ def test_room_head_learns_the_labels_and_the_policy_reads_it(tiny_dataset, next_
             turned = policy.sequence(batch.obs, instruction, batch.prev_actions(), batch.not_done,
                                      valid=batch.valid)
         assert turned.extras["p_next"].shape == p_goal.shape
+        assert not torch.allclose(turned.logits, moved.logits)
+    if "first_turn" in words:  # and on the way it says the route starts
+        policy.room_head.first_turn.bias.data += torch.linspace(-5, 5, 4)
+        with torch.no_grad():
+            turned = policy.sequence(batch.obs, instruction, batch.prev_actions(), batch.not_done,
+                                     valid=batch.valid)
+        assert turned.extras["first_turn"].shape == (batch.valid.shape[1], 4)
         assert not torch.allclose(turned.logits, moved.logits)
 
 

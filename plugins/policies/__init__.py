@@ -51,6 +51,10 @@ class CMAConfig:
     # way, learnt from the training split's ``next_type`` label, and the per-cell chance that the
     # frame shows it is an input. null: with the room head.
     next_room: bool | None = None
+    # With the room head: words pooled by a query of their own name which way the route's first
+    # leg lies from the start (ahead, left, right, behind), learnt from the training split's
+    # ``first_turn`` label; its four chances are an input of both GRUs. null: with the room head.
+    first_turn: bool | None = None
     # Not VLN-CE's: the previous action's embedding tells a MOVE_FORWARD that was blocked from one
     # that walked (the env's ``blocked`` observation, a bump sensor). Without it the agent cannot
     # see a door jamb that holds it by the shoulder, and walks into it to the step limit.

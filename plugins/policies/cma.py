@@ -12,7 +12,9 @@ With ``room_head`` (not VLN-CE's; ``room_head.RoomHead``) the per-cell chance th
 the goal's room type joins the inputs of the first GRU and of step 4; with ``next_room`` too, the
 first GRU also reads the frame's share of each room type (which rooms it has walked through), h¹_t
 queries the instruction a second time for the next room on the way, and step 4 reads the per-cell
-chance that the frame shows that room's type. With ``bump_sensor`` (not VLN-CE's either) the previous
+chance that the frame shows that room's type. With ``first_turn``, the words' answer to which way
+the route leaves the start (four chances, the same at every step) joins the inputs of the first
+GRU and of step 4. With ``bump_sensor`` (not VLN-CE's either) the previous
 action of steps 1 and 4 is "MOVE_FORWARD, blocked" where the environment's ``blocked`` says so.
 With aux tasks under ``aux_fusion=attention`` the per-task belief GRUs take the second GRU's place
 and their fused state is h²_t. Only the data flow is VLN-CE's; sizes are the config's.
@@ -61,18 +63,24 @@ class CMAPolicy(RecurrentPolicy):
                 raise UserError("policy.room_head=true needs RGB and room labels on the training split "
                                 "(env=rooms, env.room_labels > 0); set policy.room_head=false otherwise")
             next_room = True if cfg.next_room is None else bool(cfg.next_room)
-            self.room_head = RoomHead(text_size, len(room_types), room_grid, next_room=next_room)
+            first_turn = True if cfg.first_turn is None else bool(cfg.first_turn)
+            self.room_head = RoomHead(text_size, len(room_types), room_grid, next_room=next_room,
+                                      first_turn=first_turn)
             self.raw_obs = ("rgb",)
-        elif cfg.next_room:
-            raise UserError("policy.next_room=true needs the room head (policy.room_head)")
+        else:
+            for name in ("next_room", "first_turn"):
+                if getattr(cfg, name):
+                    raise UserError(f"policy.{name}=true needs the room head (policy.room_head)")
         goal_cells = self.room_head.num_cells if self.room_head is not None else 0
         self.next_room = self.room_head is not None and self.room_head.next_type is not None
         shares = len(room_types) + 1 if self.next_room else 0
+        turn_head = self.room_head.first_turn if self.room_head is not None else None
+        turns = turn_head.out_features if turn_head is not None else 0
         self.bump_sensor = bool(cfg.bump_sensor)
         # 0 at an episode's start, a + 1 after action a, num_actions + 1 after a blocked step
         self.prev_action_embedding = nn.Embedding(num_actions + 1 + self.bump_sensor,
                                                   int(cfg.prev_action_size))
-        self.gru = nn.GRU(self.visual_size + int(cfg.prev_action_size) + goal_cells + shares, hidden)
+        self.gru = nn.GRU(self.visual_size + int(cfg.prev_action_size) + goal_cells + shares + turns, hidden)
         self.state_q = nn.Linear(hidden, half)
         self.text_k = nn.Linear(text_size, half)
         self.text_q = nn.Linear(text_size, half)
@@ -82,7 +90,7 @@ class CMAPolicy(RecurrentPolicy):
             self.next_k = nn.Linear(text_size, half)
         self._half = half
         compress_in = (hidden + text_size + self.visual_size + int(cfg.prev_action_size)
-                       + goal_cells * (1 + self.next_room))
+                       + goal_cells * (1 + self.next_room) + turns)
         self.compress = nn.Sequential(nn.Linear(compress_in, hidden), nn.ReLU())
         self._build_fusion(aux_cfg, input_size=hidden, hidden_size=hidden, key_size=self.visual_size)
         self.second_gru = nn.GRU(hidden, hidden) if self.fusion is None else None
@@ -110,14 +118,16 @@ class CMAPolicy(RecurrentPolicy):
         prev = self.prev_action_embedding(self._previous(obs, prev_action, not_done))
         new_state: dict[str, Any] = {"rnn": []}
         extras: dict[str, Any] = {}
-        cells, shares = [], []
+        cells, shares, turn = [], [], []
         if self.room_head is not None:
             extras.update(self.room_head(obs["rgb"], text, text_mask, valid))
             cells = [extras["p_goal"]]
             if self.next_room:
                 shares = [extras["room_types"].softmax(-1).mean(-2)]
-        h1, last = run_gru(self.gru, torch.cat([embedded, prev, *cells, *shares], -1), state["rnn"][:, 0],
-                           not_done)
+            if "first_turn" in extras:
+                turn = [extras["first_turn"].softmax(-1).expand(embedded.shape[0], -1, -1)]
+        h1, last = run_gru(self.gru, torch.cat([embedded, prev, *cells, *shares, *turn], -1),
+                           state["rnn"][:, 0], not_done)
         new_state["rnn"].append(last)
 
         attended_text = attend(self.state_q(h1), self.text_k(text), text, text_mask, self.scale)
@@ -131,7 +141,7 @@ class CMAPolicy(RecurrentPolicy):
             words = attend(self.next_q(h1), self.next_k(text), text, text_mask, self.scale)
             extras.update(self.room_head.next(words, extras["room_types"]))
             cells = [*cells, extras["p_next"]]
-        x = self.compress(torch.cat([h1, attended_text, *attended_visual, prev, *cells], -1))
+        x = self.compress(torch.cat([h1, attended_text, *attended_visual, prev, *cells, *turn], -1))
 
         belief = self._belief(self.second_gru, x, embedded, state, not_done, valid, new_state, extras)
         if self.progress_monitor is not None:
@@ -151,9 +161,13 @@ class CMAPolicy(RecurrentPolicy):
                           ) -> dict[str, Tensor]:
         if self.room_head is None or "room_types" not in obs:
             return {}
-        following = (extras["next_type"][valid], obs["next_type"][valid]) if self.next_room else ()
+        words: dict[str, Tensor] = {}
+        if self.next_room:
+            words.update(next_logits=extras["next_type"][valid], next_type=obs["next_type"][valid])
+        if "first_turn" in extras:
+            words.update(turn_logits=extras["first_turn"], first_turn=obs["first_turn"][0])
         return self.room_head.losses(extras["room_types"][valid], extras["goal_type"],
-                                     obs["room_types"][valid], obs["goal_type"][0], *following)
+                                     obs["room_types"][valid], obs["goal_type"][0], **words)
 
 
 def factory(cfg: Any, *, benchmark: Any, instruction_encoder: nn.Module, visual_encoder: nn.Module,

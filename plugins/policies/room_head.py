@@ -17,6 +17,11 @@ policy reads. Evaluation never sees a label: the head predicts both parts.
 With ``next_room``, words the policy's state picks out at each step name the type of the next room
 on the way (``next``, trained against the label ``next_type``), and ``p_next`` per cell is the
 chance that the cell shows it: where the route goes on from here, not only where it ends.
+
+With ``first_turn``, the words pooled by a query of their own name the way the route's first leg
+lies from the start (``first``, trained against the label ``first_turn``: ahead, left, right,
+behind). Without it the agent left its start room by the wrong doorway in a third of the unseen
+episodes, as often as with its words blanked (docs/agents.md, "The first turn").
 """
 
 from __future__ import annotations
@@ -33,7 +38,7 @@ from vln.plugins.encoders.visual import SimpleCNN
 
 class RoomHead(nn.Module):
     def __init__(self, text_size: int, num_types: int, grid: int, channels: int = 64,
-                 next_room: bool = False) -> None:
+                 next_room: bool = False, first_turn: bool = False, num_turns: int = 4) -> None:
         super().__init__()
         self.num_types, self.grid = int(num_types), int(grid)
         self.cnn = SimpleCNN(3, (32, channels, channels))
@@ -43,6 +48,9 @@ class RoomHead(nn.Module):
         self.query = nn.Parameter(torch.randn(text_size) * 0.1)
         self.goal_type = nn.Linear(text_size, num_types)
         self.next_type = nn.Linear(text_size, num_types) if next_room else None
+        # num_turns: the classes of labels.FIRST_TURNS
+        self.turn_query = nn.Parameter(torch.randn(text_size) * 0.1) if first_turn else None
+        self.first_turn = nn.Linear(text_size, num_turns) if first_turn else None
 
     @property
     def num_cells(self) -> int:
@@ -56,8 +64,11 @@ class RoomHead(nn.Module):
 
     def goal(self, text: Tensor, text_mask: Tensor) -> Tensor:
         """(B, L, D) instruction states -> (B, num_types) logits of the goal room's type."""
-        weights = (text @ self.query).masked_fill(~text_mask, -1e9).softmax(-1)
-        return self.goal_type((weights.unsqueeze(-1) * text).sum(1))
+        return self.goal_type(_pool(text, text_mask, self.query))
+
+    def first(self, text: Tensor, text_mask: Tensor) -> Tensor:
+        """(B, L, D) instruction states -> (B, num_turns) logits of the first leg's direction."""
+        return self.first_turn(_pool(text, text_mask, self.turn_query))
 
     def forward(self, rgb: Tensor, text: Tensor, text_mask: Tensor, valid: Tensor | None
                 ) -> dict[str, Tensor]:
@@ -73,7 +84,10 @@ class RoomHead(nn.Module):
         goal_logits = self.goal(text, text_mask)
         shown = cell_logits.softmax(-1)[..., :self.num_types]
         p_goal = (shown * goal_logits.softmax(-1)[None, :, None]).sum(-1)
-        return {"room_types": cell_logits, "goal_type": goal_logits, "p_goal": p_goal}
+        out = {"room_types": cell_logits, "goal_type": goal_logits, "p_goal": p_goal}
+        if self.first_turn is not None:
+            out["first_turn"] = self.first(text, text_mask)
+        return out
 
     def next(self, attended_text: Tensor, cell_logits: Tensor) -> dict[str, Tensor]:
         """(T, B, D) attended words and (T, B, cells, K + 1) cell logits -> ``next_type`` (T, B, K)
@@ -84,16 +98,26 @@ class RoomHead(nn.Module):
 
     @staticmethod
     def losses(cell_logits: Tensor, goal_logits: Tensor, room_types: Tensor, goal_type: Tensor,
-               next_logits: Tensor | None = None, next_type: Tensor | None = None) -> dict[str, Tensor]:
+               next_logits: Tensor | None = None, next_type: Tensor | None = None,
+               turn_logits: Tensor | None = None, first_turn: Tensor | None = None) -> dict[str, Tensor]:
         """Cross-entropy of the (n, cells, K + 1) cell logits against the (n, g, g, K + 1) label
         shares, of the (B, K) goal logits against the (B,) goal room types, and, given them, of the
-        (n, K) next-room logits against the (n,) next rooms' types."""
+        (n, K) next-room logits against the (n,) next rooms' types and of the (B, num_turns)
+        first-turn logits against the (B,) first turns."""
         target = room_types.flatten(1, 2).to(cell_logits.dtype)
         cells = -(target * cell_logits.log_softmax(-1)).sum(-1).mean()
         losses = {"room_types": cells, "goal_type": F.cross_entropy(goal_logits, goal_type.long())}
         if next_logits is not None:
             losses["next_type"] = F.cross_entropy(next_logits, next_type.long())
+        if turn_logits is not None:
+            losses["first_turn"] = F.cross_entropy(turn_logits, first_turn.long())
         return losses
+
+
+def _pool(text: Tensor, text_mask: Tensor, query: Tensor) -> Tensor:
+    """(B, L, D) instruction states pooled by a learnt (D,) query -> (B, D)."""
+    weights = (text @ query).masked_fill(~text_mask, -1e9).softmax(-1)
+    return (weights.unsqueeze(-1) * text).sum(1)
 
 
 def pretrain(policy: Any, episodes: Any, optimizer: torch.optim.Optimizer, *, updates: int, frames: int,
@@ -119,9 +143,11 @@ def pretrain(policy: Any, episodes: Any, optimizer: torch.optim.Optimizer, *, up
         pick = torch.from_numpy(rng.choice(len(t), size=min(frames, len(t)), replace=False))
         t, b = t[pick], b[pick]
         text, mask = policy.encode_instruction(batch.instructions)
+        turns = ({"turn_logits": head.first(text, mask), "first_turn": batch.obs["first_turn"][0]}
+                 if head.first_turn is not None else {})
         parts = head.losses(head.cells(batch.obs["rgb"][t, b]), head.goal(text, mask),
-                            batch.obs["room_types"][t, b], batch.obs["goal_type"][0])
-        loss = parts["room_types"] + parts["goal_type"]
+                            batch.obs["room_types"][t, b], batch.obs["goal_type"][0], **turns)
+        loss = sum(parts.values())
         optimizer.zero_grad(set_to_none=True)
         loss.backward()
         if sync:

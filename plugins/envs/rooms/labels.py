@@ -4,7 +4,7 @@ The training split's environments carry them so that a policy can learn to see r
 CMA policy's ``room_head``), which is what the instructions' last words name: "... stop by the
 red lamp in the kitchen". Evaluation splits never carry them. They are what a semantic camera
 gives: the box renderer says which box each pixel shows, and every box of a generated house
-belongs to one room. Three keys are added:
+belongs to one room. Four keys are added:
 
 - ``room_types`` (grid, grid, len(ROOM_TYPES) + 1): per cell of a grid over the frame, the share
   of its pixels showing each room type, the last class for the ceiling and what shows no box;
@@ -13,7 +13,11 @@ belongs to one room. Three keys are added:
   the agent stands in, the goal room's own once the agent is in it. It is the step of the route
   the words describe next ("... go through the hallway into the kitchen"), read off the map as
   the expert's actions are: a policy that reads it off the words follows the route instead of
-  searching for the goal's room.
+  searching for the goal's room;
+- ``first_turn`` (): which way the route's first leg lies from the start's heading, 0 ahead
+  (within 45°), 1 left, 2 right, 3 behind (135° or more): what the instruction's first words say
+  ("turn back", "make a left", ...; ``language.Phraser.turn``). It is the episode's, the same at
+  every step.
 """
 
 from __future__ import annotations
@@ -27,8 +31,10 @@ from gymnasium import spaces
 
 from vln.errors import UserError
 from vln.plugins.envs.rooms.house import ROOM_TYPES, House, load_sidecar
+from vln.plugins.envs.vlnce.simulator import heading_from_quaternion
 
 NUM_CLASSES = len(ROOM_TYPES) + 1
+FIRST_TURNS = ("ahead", "left", "right", "behind")
 
 
 class RoomLabels(gymnasium.ObservationWrapper):
@@ -43,6 +49,7 @@ class RoomLabels(gymnasium.ObservationWrapper):
             "room_types": spaces.Box(0.0, 1.0, (grid, grid, NUM_CLASSES), np.float32),
             "goal_type": spaces.Discrete(len(ROOM_TYPES)),
             "next_type": spaces.Discrete(len(ROOM_TYPES)),
+            "first_turn": spaces.Discrete(len(FIRST_TURNS)),
         })
         # per scene path: (house, room of each box, type of each room with "other" appended last)
         self._houses: dict[str, tuple[House, np.ndarray, np.ndarray]] = {}
@@ -70,5 +77,22 @@ class RoomLabels(gymnasium.ObservationWrapper):
         rooms = house.room_at(np.vstack([sim.state.position, sim.grid.route(sim.state.position, goal)]))
         ahead = rooms[(rooms != rooms[0]) & (rooms >= 0)]
         next_room = int(ahead[0]) if len(ahead) else goal_room
+        episode = self.env.unwrapped.episode
         return {**observation, "room_types": shares, "goal_type": np.int64(room_type[goal_room]),
-                "next_type": np.int64(room_type[next_room])}
+                "next_type": np.int64(room_type[next_room]),
+                "first_turn": np.int64(first_turn(np.asarray(episode.reference_path),
+                                                  heading_from_quaternion(episode.start_rotation)))}
+
+
+def first_turn(path: np.ndarray, heading: float, ahead: float = 1.0) -> int:
+    """``FIRST_TURNS`` index of the direction of the (N, 3) path's point ``ahead`` metres along it,
+    seen from its start facing ``heading``: the first leg that ``language.analyse`` describes."""
+    xz = path[:, [0, 2]].astype(np.float64)
+    along = np.r_[0.0, np.cumsum(np.linalg.norm(np.diff(xz, axis=0), axis=1))]
+    if along[-1] < 1e-6:
+        return 0
+    target = np.array([np.interp(min(ahead, along[-1]), along, xz[:, k]) for k in (0, 1)]) - xz[0]
+    forward = np.array([-np.sin(heading), -np.cos(heading)])
+    cross = forward[0] * target[1] - forward[1] * target[0]
+    angle = np.degrees(np.arctan2(-cross, forward @ target))  # positive: to the left
+    return 0 if abs(angle) < 45 else 3 if abs(angle) >= 135 else 1 if angle > 0 else 2
