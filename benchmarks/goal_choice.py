@@ -14,7 +14,10 @@ goal, averaged over starts with at least 3 such episodes; ~1/3 for an agent that
 instruction says, 1.0 for one that takes a start's habitual route whatever it reads). Last, the
 share of episodes that ran to the step limit without a STOP, and the share that did so held in
 place: the last ``HELD_STEPS`` positions all the same (walking into a door jamb, or turning on the
-spot).
+spot). And two figures of the route: the share of episodes whose path passes the reference path's
+rooms in order and no others ("rooms match"), with the mean nDTW of those episodes and of the
+others, and the share whose first step forward lies within 45° of the reference path's first leg ("first
+leg": did the agent make the instruction's first turn?).
 """
 
 from __future__ import annotations
@@ -30,6 +33,8 @@ from omegaconf import OmegaConf
 from vln.experiment import EPISODES
 from vln.io import read_jsonl
 from vln.plugins.envs.rooms.dataset import dataset_dir, spec_from_config
+from vln.plugins.envs.rooms.house import House, load_sidecar
+from vln.plugins.envs.rooms.labels import first_turn
 from vln.plugins.envs.vlnce.episodes import read_json_gz
 
 SUCCESS_RADIUS = 3.0
@@ -53,6 +58,28 @@ def _followed(reference: np.ndarray, path: np.ndarray, tolerance: float = 1.0) -
     return progress / max(along[-1], 1e-9)
 
 
+def _rooms(house: House, path: np.ndarray) -> list[int]:
+    """The rooms a path passes, in order, each run of one room once."""
+    out: list[int] = []
+    for room in house.room_at(path):
+        if room >= 0 and (not out or out[-1] != room):
+            out.append(int(room))
+    return out
+
+
+def _first_leg_kept(path: np.ndarray, reference: np.ndarray) -> bool:
+    """Whether the path's first step forward lies within 45° of the reference's first leg."""
+    moved = np.nonzero(np.linalg.norm(path[:, [0, 2]] - path[0, [0, 2]], axis=1) > 0.2)[0]
+    if not len(moved):
+        return False
+    step = path[moved[0]] - path[0]
+    return first_turn(reference, float(np.arctan2(-step[0], -step[2]))) == 0
+
+
+def _mean(values: np.ndarray) -> float:
+    return float(values.mean()) if len(values) else float("nan")
+
+
 def _start(episode: dict) -> tuple:
     return (episode["scene_id"], *np.round(episode["start_position"], 2))
 
@@ -73,6 +100,8 @@ def analyse(run: Path, split: str) -> dict[str, float]:
             goals_of_start[_start(e)].append(goal)
     rows = [r for r in read_jsonl(run / EPISODES) if r["split"] == split]
     success, wrong_goal, any_goal, followed, n_goals, limit, held = [], [], [], [], [], [], []
+    rooms_match, first_leg, ndtw = [], [], []
+    houses: dict[str, House] = {}
     reached_by_start: dict[tuple, list[int]] = defaultdict(list)
     for r in rows:
         e = episodes[str(r["episode_id"])]
@@ -91,9 +120,15 @@ def analyse(run: Path, split: str) -> dict[str, float]:
         limit.append(r["steps"] >= cfg.env.max_steps and not ok)
         tail = np.array(r["path"][-HELD_STEPS:])
         held.append(limit[-1] and bool((tail == tail[-1]).all()))
+        reference, path = np.array(e["reference_path"]), np.array(r["path"])
         if not ok:
-            reference, path = np.array(e["reference_path"]), np.array(r["path"])
             followed.append(_followed(reference[:, [0, 2]], path[:, [0, 2]]))
+        if e["scene_id"] not in houses:
+            houses[e["scene_id"]] = House.from_sidecar(load_sidecar(data_root / "scenes" / e["scene_id"]))
+        house = houses[e["scene_id"]]
+        rooms_match.append(_rooms(house, path) == _rooms(house, reference))
+        first_leg.append(_first_leg_kept(path, reference))
+        ndtw.append(r["metrics"]["ndtw"])
     fails = max(1, len(rows) - sum(success))
     habit = [Counter(r).most_common(1)[0][1] / len(r) for r in reached_by_start.values() if len(r) >= 3]
     return {
@@ -105,6 +140,10 @@ def analyse(run: Path, split: str) -> dict[str, float]:
         "same goal per start": float(np.mean(habit)) if habit else float("nan"),
         "at the step limit": float(np.mean(limit)),
         "held in place": float(np.mean(held)),
+        "rooms match": float(np.mean(rooms_match)),
+        "nDTW where they match": _mean(np.array(ndtw)[np.array(rooms_match)]),
+        "nDTW elsewhere": _mean(np.array(ndtw)[~np.array(rooms_match)]),
+        "first leg": float(np.mean(first_leg)),
     }
 
 
