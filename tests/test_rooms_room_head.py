@@ -106,7 +106,8 @@ def test_the_first_turn_label_is_the_way_the_expert_turns_before_its_first_step(
 
 
 def test_room_head_is_on_where_labels_are_and_asked_for_otherwise(tiny_dataset):  # noqa: F811
-    assert _policy(_bench(tiny_dataset)).room_head is not None
+    head = _policy(_bench(tiny_dataset)).room_head
+    assert head is not None and head.next_type is not None and head.first_turn is not None
     assert _policy(_bench(tiny_dataset, room_labels=0)).room_head is None
     assert _policy(_bench(tiny_dataset), room_head=False).room_head is None
     with pytest.raises(UserError, match="policy.room_head=true needs RGB and room labels"):

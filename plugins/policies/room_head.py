@@ -20,8 +20,9 @@ chance that the cell shows it: where the route goes on from here, not only where
 
 With ``first_turn``, the words pooled by a query of their own name the way the route's first leg
 lies from the start (``first``, trained against the label ``first_turn``: ahead, left, right,
-behind). Without it the agent left its start room by the wrong doorway in a third of the unseen
-episodes, as often as with its words blanked (docs/agents.md, "The first turn").
+behind). Without it the agent set off more than 45° from the route's first leg in 0.45 of the
+unseen episodes, and at seed 0 as often as with its words blanked (docs/agents.md, "The first
+turn").
 """
 
 from __future__ import annotations
