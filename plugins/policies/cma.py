@@ -74,8 +74,7 @@ class CMAPolicy(RecurrentPolicy):
         goal_cells = self.room_head.num_cells if self.room_head is not None else 0
         self.next_room = self.room_head is not None and self.room_head.next_type is not None
         shares = len(room_types) + 1 if self.next_room else 0
-        turn_head = self.room_head.first_turn if self.room_head is not None else None
-        turns = turn_head.out_features if turn_head is not None else 0
+        turns = self.room_head.num_turns if self.room_head is not None else 0
         self.bump_sensor = bool(cfg.bump_sensor)
         # 0 at an episode's start, a + 1 after action a, num_actions + 1 after a blocked step
         self.prev_action_embedding = nn.Embedding(num_actions + 1 + self.bump_sensor,

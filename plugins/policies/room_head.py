@@ -49,7 +49,7 @@ class RoomHead(nn.Module):
         self.query = nn.Parameter(torch.randn(text_size) * 0.1)
         self.goal_type = nn.Linear(text_size, num_types)
         self.next_type = nn.Linear(text_size, num_types) if next_room else None
-        # num_turns: the classes of labels.FIRST_TURNS
+        self.num_turns = int(num_turns) if first_turn else 0  # the classes of labels.FIRST_TURNS
         self.turn_query = nn.Parameter(torch.randn(text_size) * 0.1) if first_turn else None
         self.first_turn = nn.Linear(text_size, num_turns) if first_turn else None
 

@@ -31,7 +31,8 @@ from gymnasium import spaces
 
 from vln.errors import UserError
 from vln.plugins.envs.rooms.house import ROOM_TYPES, House, load_sidecar
-from vln.plugins.envs.vlnce.simulator import heading_from_quaternion
+from vln.plugins.envs.rooms.language import signed_angle
+from vln.plugins.envs.vlnce.simulator import forward_vector, heading_from_quaternion
 
 NUM_CLASSES = len(ROOM_TYPES) + 1
 FIRST_TURNS = ("ahead", "left", "right", "behind")
@@ -92,7 +93,5 @@ def first_turn(path: np.ndarray, heading: float, ahead: float = 1.0) -> int:
     if along[-1] < 1e-6:
         return 0
     target = np.array([np.interp(min(ahead, along[-1]), along, xz[:, k]) for k in (0, 1)]) - xz[0]
-    forward = np.array([-np.sin(heading), -np.cos(heading)])
-    cross = forward[0] * target[1] - forward[1] * target[0]
-    angle = np.degrees(np.arctan2(-cross, forward @ target))  # positive: to the left
+    angle = signed_angle(forward_vector(heading)[[0, 2]], target)
     return 0 if abs(angle) < 45 else 3 if abs(angle) >= 135 else 1 if angle > 0 else 2

@@ -373,7 +373,7 @@ def analyse(
         a, b = corners[k] - corners[k - 1], corners[k + 1] - corners[k]
         if np.linalg.norm(a) < 0.5 or np.linalg.norm(b) < 0.5:
             continue
-        ang = _signed_angle(a, b)
+        ang = signed_angle(a, b)
         if abs(ang) >= 40:
             events.append((float(s[keep[k]]), "turn", ang))
     start_near = _nearest(house, xz[0], int(rooms[0]), 1.3, exclude=goal.id)
@@ -400,7 +400,7 @@ def analyse(
     forward = np.array([-math.sin(start_heading), -math.cos(start_heading)])
     near_side = ""
     if start_near is not None:
-        ang = _signed_angle(forward, _center(start_near) - xz[0])
+        ang = signed_angle(forward, _center(start_near) - xz[0])
         near_side = (
             "ahead" if abs(ang) < 45 else "behind" if abs(ang) > 135 else "left" if ang > 0 else "right"
         )
@@ -409,12 +409,12 @@ def analyse(
     end_dir = xz[-1] - xz[max(0, len(xz) - 3)]
     goal_side = ""
     if np.linalg.norm(end_dir) > 1e-6:
-        ang = _signed_angle(end_dir, _center(goal) - xz[-1])
+        ang = signed_angle(end_dir, _center(goal) - xz[-1])
         goal_side = "ahead" if abs(ang) < 30 else ("left" if ang > 0 else "right")
     return Route(
         int(rooms[0]),
         int(rooms[-1]),
-        _signed_angle(forward, first_leg),
+        signed_angle(forward, first_leg),
         events,
         goal,
         float(s[-1]),
@@ -461,7 +461,7 @@ def _door_side(xz: np.ndarray, s: np.ndarray, i: int) -> str:
     heading = xz[j] - xz[k] if j > k else xz[min(j + 1, len(xz) - 1)] - xz[j]
     if np.linalg.norm(heading) < 1e-6:
         return "ahead"
-    ang = _signed_angle(heading, xz[i] - xz[j])
+    ang = signed_angle(heading, xz[i] - xz[j])
     return "ahead" if abs(ang) < 35 else ("left" if ang > 0 else "right")
 
 
@@ -472,7 +472,7 @@ def _center(o: Object) -> np.ndarray:
 def _side(xz: np.ndarray, i: int, point: np.ndarray) -> str:
     j = min(i + 1, len(xz) - 1)
     t = xz[j] - xz[max(j - 1, 0)]
-    return "left" if _signed_angle(t, point - xz[i]) > 0 else "right"
+    return "left" if signed_angle(t, point - xz[i]) > 0 else "right"
 
 
 def _nearest(
@@ -513,7 +513,7 @@ def _room_sizes(house: House) -> dict[int, str]:
     return out
 
 
-def _signed_angle(a: np.ndarray, b: np.ndarray) -> float:
+def signed_angle(a: np.ndarray, b: np.ndarray) -> float:
     """Degrees from direction ``a`` to ``b`` in the x-z plane, positive = a left turn (about +y)."""
     cross = a[0] * b[1] - a[1] * b[0]
     return math.degrees(math.atan2(-cross, float(np.dot(a, b))))
