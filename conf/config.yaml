@@ -34,6 +34,10 @@ eval:
   # (benchmarks/README.md, "Training"); async_envs: true puts each in its own process
   num_envs: 8
   async_envs: false
+  # splits evaluated at once, each in a forked worker process (one bar for all): the default run's
+  # val_seen and val_unseen on the machine's two cores, the same metrics (README, Agents); 1 = one
+  # after the other in this process
+  processes: 2
   deterministic: true
   max_episodes: null
 

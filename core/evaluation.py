@@ -9,7 +9,10 @@ repeated an episode would otherwise bias the means silently.
 from __future__ import annotations
 
 import json
+import multiprocessing
+import queue as queues
 from collections.abc import Callable, Sequence
+from contextlib import nullcontext
 from pathlib import Path
 from typing import Any
 
@@ -21,12 +24,14 @@ from vln.io import atomic_write_text
 from vln.metrics import summarize
 from vln.progress import progress
 from vln.rollout import make_vector_env, run_episodes
+from vln.seeding import seed_everything
 
 
 def evaluate(policy: Any, benchmark: Any, split: str, *, num_envs: int = 1, async_envs: bool = True,
              deterministic: bool = True,
              max_episodes: int | None = None, seed: int = 0, stop_checks: int = 0,
-             save: Callable[[], Any] | None = None) -> tuple[dict[str, float], list[dict[str, Any]]]:
+             save: Callable[[], Any] | None = None, bar: Any = None
+             ) -> tuple[dict[str, float], list[dict[str, Any]]]:
     """Aggregate metrics (mean of each, ``vln.metrics.summarize``) and records in split order.
 
     Sampled decoding (``deterministic=False``) draws from a generator seeded with ``seed``, so it
@@ -35,7 +40,8 @@ def evaluate(policy: Any, benchmark: Any, split: str, *, num_envs: int = 1, asyn
     After each of the first ``stop_checks`` episodes a stop signal ends the run
     (``vln.preemption.check(save)``), so that a signal during minutes of evaluation is heeded
     within one episode. ``save`` checkpoints what a trainer's selection pass needs to start over;
-    the run's final evaluation has nothing to save (None).
+    the run's final evaluation has nothing to save (None). ``bar``: report progress there instead of
+    on a bar of its own (``evaluate_splits``' workers).
     """
     episodes = list(benchmark.episodes(split))
     total = len(episodes) if max_episodes is None else min(int(max_episodes), len(episodes))
@@ -53,7 +59,7 @@ def evaluate(policy: Any, benchmark: Any, split: str, *, num_envs: int = 1, asyn
         envs.set_attr("compute_expert", False)  # VLNCEEnv's expert is a third of a step
     successes, played = 0.0, 0
     try:
-        with progress(total, f"eval {split}") as bar:
+        with nullcontext(bar) if bar is not None else progress(total, f"eval {split}") as bar:
             for i, k, episode in run_episodes(policy, envs, quotas, deterministic=deterministic,
                                               generator=generator, seed=seed, keep_obs=False):
                 index = i + k * num_envs
@@ -82,6 +88,93 @@ def evaluate(policy: Any, benchmark: Any, split: str, *, num_envs: int = 1, asyn
         policy.train(was_training)
     done = [r for r in records if r is not None]
     return summarize(r["metrics"] for r in done), done
+
+
+def evaluate_splits(policy: Any, benchmark: Any, splits: Sequence[str], *, processes: int = 1, seed: int = 0,
+                    **kwargs: Any) -> list[tuple[dict[str, float], list[dict[str, Any]]]]:
+    """:func:`evaluate` of each split, seeded with ``seed`` first, in split order.
+
+    With ``processes`` > 1 (and fork, so that the workers share the trained policy without a copy
+    on disk) up to that many splits run at once, each in a worker process, on one progress bar.
+    A split's result does not depend on where it ran; the default run's two splits took a fifth
+    of its wall time one after the other on one of the machine's two cores (README, Agents).
+    """
+    if processes <= 1 or len(splits) < 2 or "fork" not in multiprocessing.get_all_start_methods():
+        outcomes = []
+        for split in splits:
+            seed_everything(seed)
+            total = len(benchmark.episodes(split))
+            outcomes.append(evaluate(policy, benchmark, split, stop_checks=total, **kwargs))
+        return outcomes
+    context = multiprocessing.get_context("fork")
+    tasks, reports = context.Queue(), context.Queue()
+    for task in enumerate(splits):
+        tasks.put(task)
+    # Forked before the bar starts its refresh thread, so no worker inherits a lock that thread held.
+    workers = [context.Process(target=_worker, args=(tasks, reports, policy, benchmark, seed, kwargs))
+               for _ in range(min(int(processes), len(splits)))]
+    for worker in workers:
+        tasks.put(None)
+        worker.start()
+    limit = kwargs.get("max_episodes")
+    total = sum(len(benchmark.episodes(s)) if limit is None else min(int(limit), len(benchmark.episodes(s)))
+                for s in splits)
+    results: dict[int, tuple[dict[str, float], list[dict[str, Any]]]] = {}
+    try:
+        with progress(total, f"eval {' + '.join(splits)}") as bar:
+            while len(results) < len(splits):
+                try:
+                    kind, index, *payload = reports.get(timeout=1.0)
+                except queues.Empty:
+                    preemption.check(None)
+                    dead = [w.exitcode for w in workers if w.exitcode not in (None, 0)]
+                    if dead:
+                        left = [s for i, s in enumerate(splits) if i not in results]
+                        raise UserError(f"an evaluation worker died with exit code {dead[0]} "
+                                        f"(splits {left} unfinished)") from None
+                    continue
+                if kind == "progress":
+                    bar.set(**{f"{splits[index]} {k}": v for k, v in payload[1].items()})
+                    bar.advance(payload[0])
+                elif kind == "done":
+                    results[index] = payload[0], payload[1]
+                else:
+                    raise UserError(f"eval {splits[index]}: {payload[0]}")
+    finally:
+        for worker in workers:
+            if worker.is_alive() and len(results) < len(splits):
+                worker.terminate()
+            worker.join()
+    return [results[i] for i in range(len(splits))]
+
+
+class _ReportBar:
+    """A worker's progress bar: the parent draws one bar for all splits. An episode's count goes
+    with the fields ``evaluate`` sets after it, so the parent's bar never shows a stale SR."""
+
+    def __init__(self, reports: Any, index: int) -> None:
+        self.reports, self.index, self.done = reports, index, 0
+
+    def advance(self, n: int = 1) -> None:
+        self.done += n
+
+    def set(self, **fields: Any) -> None:
+        self.reports.put(("progress", self.index, self.done, fields))
+        self.done = 0
+
+
+def _worker(tasks: Any, reports: Any, policy: Any, benchmark: Any, seed: int, kwargs: dict[str, Any]) -> None:
+    """Evaluate the (index, split) tasks until a None. Errors go to the parent as text: a worker's
+    exception object (a UserError with its context) need not pickle."""
+    for index, split in iter(tasks.get, None):
+        try:
+            seed_everything(seed)
+            aggregate, records = evaluate(policy, benchmark, split, bar=_ReportBar(reports, index), **kwargs)
+            reports.put(("done", index, aggregate, records))
+        except Exception as exc:
+            text = str(exc) if isinstance(exc, UserError) else f"{type(exc).__name__}: {exc}"
+            reports.put(("error", index, text))
+            return
 
 
 def write_rxr_predictions(records: Sequence[dict[str, Any]], path: str | Path) -> int:

@@ -12,7 +12,7 @@ from agents_tiny import TinyNav, build_policy, one_thread
 from gymnasium.vector import AutoresetMode
 
 from vln.errors import UserError
-from vln.evaluation import evaluate, write_rxr_predictions
+from vln.evaluation import evaluate, evaluate_splits, write_rxr_predictions
 from vln.plugins.policies.baselines import OraclePolicy
 from vln.rollout import Rollout, collect, load_episodes, make_vector_env, run_episodes, save_episodes, spread
 
@@ -153,6 +153,28 @@ def test_sampled_evaluation_repeats_with_its_seed():
     b = evaluate(policy, benchmark, "val", deterministic=False, seed=4)[1]
     c = evaluate(policy, benchmark, "val", deterministic=False, seed=5)[1]
     assert a == b and a != c
+
+
+def test_splits_evaluated_in_worker_processes_give_what_one_process_gives():
+    benchmark = TinyNav(train=9, val=7)
+    policy = build_policy("seq2seq")
+    kwargs = {"deterministic": False, "num_envs": 2, "async_envs": False}
+    alone = evaluate_splits(policy, benchmark, ["val", "train"], processes=1, seed=3, **kwargs)
+    workers = evaluate_splits(policy, benchmark, ["val", "train"], processes=2, seed=3, **kwargs)
+    assert workers == alone
+    assert [r["episode_id"] for r in workers[1][1]] == [e.episode_id for e in benchmark.episodes("train")]
+    three = evaluate_splits(policy, benchmark, ["val", "train", "val"], processes=2, seed=3, max_episodes=4,
+                            **kwargs)
+    assert [len(records) for _, records in three] == [4, 4, 4] and three[0] == three[2]
+
+
+def test_a_failing_split_in_a_worker_is_a_one_line_error():
+    class Shuffling(TinyNav):
+        def make_env(self, split, *, rank=0, world=1, seed=0, shuffle=False):
+            return super().make_env(split, rank=rank, world=world, seed=seed, shuffle=split == "val")
+
+    with pytest.raises(UserError, match="^eval val: .*was due"):
+        evaluate_splits(OraclePolicy(4, 0), Shuffling(val=8), ["train", "val"], processes=2)
 
 
 def test_evaluate_catches_an_env_that_skips_episodes():
