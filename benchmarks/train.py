@@ -1,7 +1,8 @@
 """Training throughput and memory of the default agent (CMA on env=rooms, lstm + cnn encoders).
 
-    python benchmarks/train.py [--batches 1 8 16] [--updates 6] [--eval-episodes 20] [--busy-threads 1 2]
-                               [--profile] [--checkpoint RUN_DIR/checkpoints/final] [overrides...]
+    python benchmarks/train.py [--batches 1 8 16] [--updates 6] [--collect 60] [--eval-episodes 20]
+                               [--busy-threads 1 2] [--profile] [--checkpoint RUN_DIR/checkpoints/final]
+                               [overrides...]
 
 Figures: training frames/s (the trainers' own update, ``imitation.Learner.update``: sequence-mode
 forward over a batch of whole expert episodes, inflection-weighted loss, backward, Adam step;
@@ -189,6 +190,8 @@ def main() -> None:
     parser.add_argument("--threads", type=int, default=1, help="torch intra-op threads")
     parser.add_argument("--busy-threads", type=int, nargs="*", default=[],
                         help="thread counts to time at batch 5 beside a process spinning on one core")
+    parser.add_argument("--collect", type=int, default=0,
+                        help="episodes of the expert collection figure (default: the largest batch)")
     parser.add_argument("--checkpoint", default="", help="policy weights for the evaluation figures")
     parser.add_argument("--profile", action="store_true",
                         help="where one batch-5 update's CPU time goes, by kind of op")
@@ -218,7 +221,7 @@ def main() -> None:
         envs = make_vector_env(benchmark, benchmark.train_split, 1, seed=0, shuffle=True)
         try:
             start = time.perf_counter()
-            rollout = collect(policy, envs, max(args.batches), beta=1.0, seed=0)
+            rollout = collect(policy, envs, max(args.collect, *args.batches), beta=1.0, seed=0)
             seconds = time.perf_counter() - start
         finally:
             envs.close()

@@ -54,6 +54,8 @@ class RoomLabels(gymnasium.ObservationWrapper):
         })
         # per scene path: (house, room of each box, type of each room with "other" appended last)
         self._houses: dict[str, tuple[House, np.ndarray, np.ndarray]] = {}
+        # the episode's own labels, (episode, goal room, first turn): a fifth of a step's labelling
+        self._episode: tuple[Any, int, int] | None = None
 
     def _house(self, path: str) -> tuple[House, np.ndarray, np.ndarray]:
         if path not in self._houses:
@@ -71,18 +73,21 @@ class RoomLabels(gymnasium.ObservationWrapper):
         pixel_type = room_type[np.where(ids >= 0, box_room[np.maximum(ids, 0)], -1)]
         h, w = pixel_type.shape
         g = self.grid
-        onehot = np.eye(NUM_CLASSES, dtype=np.float32)[pixel_type]
-        shares = onehot.reshape(g, h // g, g, w // g, NUM_CLASSES).mean((1, 3))
-        goal = self.env.unwrapped.goal
-        goal_room = int(house.room_at(goal)[0])
-        rooms = house.room_at(np.vstack([sim.state.position, sim.grid.route(sim.state.position, goal)]))
+        cell = (np.arange(h)[:, None] // (h // g)) * g + np.arange(w)[None, :] // (w // g)
+        counts = np.bincount((cell * NUM_CLASSES + pixel_type).ravel(), minlength=g * g * NUM_CLASSES)
+        shares = (counts.reshape(g, g, NUM_CLASSES) / float(h // g * (w // g))).astype(np.float32)
+        episode = self.env.unwrapped.episode
+        if self._episode is None or self._episode[0] is not episode:
+            self._episode = (episode, int(house.room_at(self.env.unwrapped.goal)[0]),
+                             first_turn(np.asarray(episode.reference_path),
+                                        heading_from_quaternion(episode.start_rotation)))
+        _, goal_room, turn = self._episode
+        rooms = house.room_at(np.vstack([sim.state.position, sim.grid.route(sim.state.position,
+                                                                             self.env.unwrapped.goal)]))
         ahead = rooms[(rooms != rooms[0]) & (rooms >= 0)]
         next_room = int(ahead[0]) if len(ahead) else goal_room
-        episode = self.env.unwrapped.episode
         return {**observation, "room_types": shares, "goal_type": np.int64(room_type[goal_room]),
-                "next_type": np.int64(room_type[next_room]),
-                "first_turn": np.int64(first_turn(np.asarray(episode.reference_path),
-                                                  heading_from_quaternion(episode.start_rotation)))}
+                "next_type": np.int64(room_type[next_room]), "first_turn": np.int64(turn)}
 
 
 def first_turn(path: np.ndarray, heading: float, ahead: float = 1.0) -> int:

@@ -113,6 +113,11 @@ def _camera_dirs(cam: CameraSpec) -> np.ndarray:
     return np.stack([gx, gy, -np.ones_like(gx)], axis=-1).reshape(-1, 3)
 
 
+def _view(eye: np.ndarray, heading: float, cam: CameraSpec) -> tuple[bytes, float, CameraSpec]:
+    """What a z-buffer depends on, exactly: the eye's bits, the heading and the camera."""
+    return np.asarray(eye, dtype=np.float64).tobytes(), float(heading), cam
+
+
 def _normalise_depth(z: np.ndarray, cam: CameraSpec) -> np.ndarray:
     """float32 in [0, 1], a new contiguous array of z's shape; misses (inf) read 0."""
     d = np.empty(z.shape, dtype=np.float32)
@@ -234,6 +239,9 @@ class BoxRenderer:
         self._background_key = int(np.array(np.inf).view(np.int64)) | (len(self._shaded) - 1)
         self._rows: dict[CameraSpec, tuple[np.ndarray, np.ndarray, np.ndarray]] = {}
         self._inv: dict[CameraSpec, np.ndarray] = {}
+        # The last view's z-buffer: the room labels ask for the ids of the frame just rendered,
+        # and a second z-buffer was half of what a labelled training step cost (benchmarks/README.md).
+        self._last: tuple[tuple[bytes, float, CameraSpec], np.ndarray] | None = None
         lo, hi = boxes.lo, boxes.hi
         self._centre_x = (lo[:, 0] + hi[:, 0]) / 2
         self._centre_z = (lo[:, 2] + hi[:, 2]) / 2
@@ -266,6 +274,7 @@ class BoxRenderer:
     def render(self, eye: np.ndarray, heading: float, cam: CameraSpec) -> tuple[np.ndarray, np.ndarray]:
         H, W = cam.height, cam.width
         keys = self._zbuffer(eye, heading, cam)
+        self._last = (_view(eye, heading, cam), keys)
         owner = keys & _FACE_MASK
         zbuf = (keys & ~_FACE_MASK).view(np.float64)
         # Gathering through the transposed column-major buffers yields row-major images; colours
@@ -276,7 +285,10 @@ class BoxRenderer:
     def box_ids(self, eye: np.ndarray, heading: float, cam: CameraSpec) -> np.ndarray:
         """(H, W) index of the box each pixel of ``render`` shows, -1 where it shows none: a
         semantic camera, since a box of a generated house belongs to one room and object."""
-        owner = (self._zbuffer(eye, heading, cam) & _FACE_MASK).reshape(cam.width, cam.height).T
+        last = self._last
+        fresh = last is None or last[0] != _view(eye, heading, cam)
+        keys = self._zbuffer(eye, heading, cam) if fresh else last[1]
+        owner = (keys & _FACE_MASK).reshape(cam.width, cam.height).T
         return np.where(owner == len(self._shaded) - 1, -1, owner // 6)
 
     def _zbuffer(self, eye: np.ndarray, heading: float, cam: CameraSpec) -> np.ndarray:
