@@ -62,6 +62,30 @@ def test_training_frames_carry_room_labels_evaluation_frames_do_not(tiny_dataset
     assert np.mean(floor_hits) > 0.8
 
 
+def test_every_step_labels_the_frame_it_shows(tiny_dataset):  # noqa: F811
+    """The shares of each cell are those of the boxes the frame shows, from its own z-buffer, at
+    every step of episodes that walk and turn (labels kept between steps must not go stale)."""
+    env = _bench(tiny_dataset).make_env("train")
+    steps = 0
+    for _ in range(4):
+        obs, info = env.reset()
+        done = False
+        while not done:
+            sim = env.unwrapped.sim
+            house = House.from_sidecar(load_sidecar(sim.scene.spec.path))
+            box = sim.scene.renderer.box
+            box._last = None  # the frame's box ids computed afresh
+            ids = box.box_ids(sim.eye, sim.state.heading, sim.sensors.rgb_camera)
+            types = np.array([ROOM_TYPES.index(r.type) for r in house.rooms] + [len(ROOM_TYPES)])
+            pixel = types[np.where(ids >= 0, np.array([b.room for b in house.boxes])[np.maximum(ids, 0)], -1)]
+            onehot = np.eye(len(ROOM_TYPES) + 1, dtype=np.float32)[pixel]
+            assert np.array_equal(obs["room_types"], onehot.reshape(4, 16, 4, 16, -1).mean((1, 3)))
+            action = 2 if steps % 5 == 4 else int(info["expert_action"])
+            obs, _, terminated, truncated, info = env.step(action)
+            done, steps = terminated or truncated, steps + 1
+    assert steps > 40
+
+
 def test_the_next_room_label_is_the_room_the_expert_walks_into_next(tiny_dataset):  # noqa: F811
     """Walking the expert's actions, ``next_type`` at each step is the type of the next room the
     agent then enters, and the goal room's type once it stands in it."""

@@ -57,6 +57,12 @@ def test_box_ids_name_the_box_whose_face_each_pixel_shows(house):
     assert matches.all()
     assert (rgb[~shown] == 0).all()
     assert len(np.unique(ids[shown])) > 3
+    # box_ids of the view just rendered reuses its z-buffer; another view gets its own
+    other = box.box_ids(eye, 1.9, cam)
+    box._last = None
+    assert np.array_equal(box.box_ids(eye, 0.7, cam), ids)
+    assert np.array_equal(box.box_ids(eye, 1.9, cam), other)
+    assert (other != ids).mean() > 0.2
 
 
 def test_env_over_a_box_scene_passes_the_checker(house, tmp_path):
