@@ -18,7 +18,7 @@ from typing import Any
 
 import torch
 
-from vln import preemption
+from vln import distributed, preemption
 from vln.errors import UserError
 from vln.io import atomic_write_text
 from vln.metrics import summarize
@@ -44,7 +44,7 @@ def evaluate(policy: Any, benchmark: Any, split: str, *, num_envs: int = 1, asyn
     on a bar of its own (``evaluate_splits``' workers).
     """
     episodes = list(benchmark.episodes(split))
-    total = len(episodes) if max_episodes is None else min(int(max_episodes), len(episodes))
+    total = _count(benchmark, split, max_episodes)
     if total < 1:
         raise UserError(f"split '{split}' of {benchmark.name} has no episodes to evaluate")
     num_envs = max(1, min(int(num_envs), total))
@@ -90,21 +90,29 @@ def evaluate(policy: Any, benchmark: Any, split: str, *, num_envs: int = 1, asyn
     return summarize(r["metrics"] for r in done), done
 
 
+def _count(benchmark: Any, split: str, max_episodes: int | None) -> int:
+    """How many episodes of the split an evaluation plays."""
+    available = len(benchmark.episodes(split))
+    return available if max_episodes is None else min(int(max_episodes), available)
+
+
 def evaluate_splits(policy: Any, benchmark: Any, splits: Sequence[str], *, processes: int = 1, seed: int = 0,
                     **kwargs: Any) -> list[tuple[dict[str, float], list[dict[str, Any]]]]:
     """:func:`evaluate` of each split, seeded with ``seed`` first, in split order.
 
     With ``processes`` > 1 (and fork, so that the workers share the trained policy without a copy
-    on disk) up to that many splits run at once, each in a worker process, on one progress bar.
+    on disk) up to that many splits run at once, each in a worker process, on one progress bar;
+    otherwise one after the other, each over this rank's share in a distributed run.
     A split's result does not depend on where it ran; the default run's two splits took a fifth
     of its wall time one after the other on one of the machine's two cores (README, Agents).
     """
-    if processes <= 1 or len(splits) < 2 or "fork" not in multiprocessing.get_all_start_methods():
+    if (processes <= 1 or len(splits) < 2 or distributed.world() > 1
+            or "fork" not in multiprocessing.get_all_start_methods()):
         outcomes = []
-        for split in splits:
+        for split in splits:  # each over this rank's share, the signal heeded after every episode
             seed_everything(seed)
-            total = len(benchmark.episodes(split))
-            outcomes.append(evaluate(policy, benchmark, split, stop_checks=total, **kwargs))
+            outcomes.append(distributed.evaluate(evaluate, policy, benchmark, split, preemptible=True,
+                                                 **kwargs))
         return outcomes
     context = multiprocessing.get_context("fork")
     tasks, reports = context.Queue(), context.Queue()
@@ -116,9 +124,7 @@ def evaluate_splits(policy: Any, benchmark: Any, splits: Sequence[str], *, proce
     for worker in workers:
         tasks.put(None)
         worker.start()
-    limit = kwargs.get("max_episodes")
-    total = sum(len(benchmark.episodes(s)) if limit is None else min(int(limit), len(benchmark.episodes(s)))
-                for s in splits)
+    total = sum(_count(benchmark, s, kwargs.get("max_episodes")) for s in splits)
     results: dict[int, tuple[dict[str, float], list[dict[str, Any]]]] = {}
     try:
         with progress(total, f"eval {' + '.join(splits)}") as bar:

@@ -118,7 +118,7 @@ def run(cfg: DictConfig, run_dir: Path, hydra_info: dict[str, Any] | None = None
 def _run(cfg: DictConfig, run_dir: Path, logger: MultiLogger) -> dict[str, Any]:
     import torch
 
-    from vln.evaluation import evaluate, evaluate_splits, write_rxr_predictions
+    from vln.evaluation import evaluate_splits, write_rxr_predictions
 
     seed_everything(int(cfg.seed))
     if cfg.get("num_threads"):
@@ -166,15 +166,8 @@ def _run(cfg: DictConfig, run_dir: Path, logger: MultiLogger) -> dict[str, Any]:
     policy.eval()
     options = {"num_envs": int(cfg.eval.num_envs), "async_envs": bool(cfg.eval.async_envs),
                "deterministic": bool(cfg.eval.deterministic), "max_episodes": cfg.eval.get("max_episodes")}
-    if distributed.world() > 1:
-        outcomes = []
-        for split in splits:
-            seed_everything(int(cfg.seed))
-            outcomes.append(distributed.evaluate(evaluate, policy, benchmark, split, preemptible=True,
-                                                 **options))
-    else:
-        outcomes = evaluate_splits(policy, benchmark, splits, processes=int(cfg.eval.get("processes") or 1),
-                                   seed=int(cfg.seed), **options)
+    outcomes = evaluate_splits(policy, benchmark, splits, processes=int(cfg.eval.get("processes") or 1),
+                               seed=int(cfg.seed), **options)
     for split, (aggregate, records) in zip(splits, outcomes, strict=True):
         results[split] = aggregate
         episodes.extend({"split": split, **r} for r in records)

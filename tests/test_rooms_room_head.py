@@ -69,15 +69,16 @@ def test_every_step_labels_the_frame_it_shows(tiny_dataset):  # noqa: F811
     steps = 0
     for _ in range(4):
         obs, info = env.reset()
+        sim = env.unwrapped.sim
+        house = House.from_sidecar(load_sidecar(sim.scene.spec.path))
+        types = np.array([ROOM_TYPES.index(r.type) for r in house.rooms] + [len(ROOM_TYPES)])
+        box_room = np.array([b.room for b in house.boxes])
         done = False
         while not done:
-            sim = env.unwrapped.sim
-            house = House.from_sidecar(load_sidecar(sim.scene.spec.path))
             box = sim.scene.renderer.box
             box._last = None  # the frame's box ids computed afresh
             ids = box.box_ids(sim.eye, sim.state.heading, sim.sensors.rgb_camera)
-            types = np.array([ROOM_TYPES.index(r.type) for r in house.rooms] + [len(ROOM_TYPES)])
-            pixel = types[np.where(ids >= 0, np.array([b.room for b in house.boxes])[np.maximum(ids, 0)], -1)]
+            pixel = types[np.where(ids >= 0, box_room[np.maximum(ids, 0)], -1)]
             onehot = np.eye(len(ROOM_TYPES) + 1, dtype=np.float32)[pixel]
             assert np.array_equal(obs["room_types"], onehot.reshape(4, 16, 4, 16, -1).mean((1, 3)))
             action = 2 if steps % 5 == 4 else int(info["expert_action"])

@@ -45,6 +45,9 @@ class RoomLabels(gymnasium.ObservationWrapper):
         if grid < 1 or height % grid or width % grid:
             raise UserError(f"env.room_labels={grid} must divide the {height}x{width} frame into cells")
         self.grid = grid
+        # each pixel's cell, row-major: the label's shares are a bincount over (cell, class)
+        rows, columns = np.arange(height)[:, None] // (height // grid), np.arange(width) // (width // grid)
+        self._cell = rows * grid + columns
         self.observation_space = spaces.Dict({
             **env.observation_space.spaces,
             "room_types": spaces.Box(0.0, 1.0, (grid, grid, NUM_CLASSES), np.float32),
@@ -71,11 +74,9 @@ class RoomLabels(gymnasium.ObservationWrapper):
             raise UserError(f"room labels need the box renderer, which scene {sim.scene.spec.path} lacks")
         ids = sim.scene.renderer.box.box_ids(sim.eye, sim.state.heading, sim.sensors.rgb_camera)
         pixel_type = room_type[np.where(ids >= 0, box_room[np.maximum(ids, 0)], -1)]
-        h, w = pixel_type.shape
         g = self.grid
-        cell = (np.arange(h)[:, None] // (h // g)) * g + np.arange(w)[None, :] // (w // g)
-        counts = np.bincount((cell * NUM_CLASSES + pixel_type).ravel(), minlength=g * g * NUM_CLASSES)
-        shares = (counts.reshape(g, g, NUM_CLASSES) / float(h // g * (w // g))).astype(np.float32)
+        counts = np.bincount((self._cell * NUM_CLASSES + pixel_type).ravel(), minlength=g * g * NUM_CLASSES)
+        shares = (counts.reshape(g, g, NUM_CLASSES) / float(pixel_type.size // (g * g))).astype(np.float32)
         episode = self.env.unwrapped.episode
         if self._episode is None or self._episode[0] is not episode:
             self._episode = (episode, int(house.room_at(self.env.unwrapped.goal)[0]),
