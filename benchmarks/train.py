@@ -56,7 +56,8 @@ def build_benchmark(cfg: Any) -> Any:
 
     registry = plugin_manager.load()
     return registry.get("envs", cfg.env.name).build(cfg.env, seed=int(cfg.seed),
-                                                    data_dir=Path(str(cfg.data_dir)).expanduser())
+                                                    data_dir=Path(str(cfg.data_dir)).expanduser(),
+                                                    cache_dir=Path(str(cfg.cache_dir)).expanduser())
 
 
 def build(cfg: Any) -> tuple[Any, Any]:

@@ -255,7 +255,8 @@ def _data(argv: list[str]) -> None:
     with initialize_config_module(config_module=CONFIG_MODULE, version_base="1.3"):
         cfg = compose("config", overrides=overrides)
     benchmark = registry.get("envs", cfg.env.name).build(
-        cfg.env, seed=int(cfg.seed), data_dir=Path(cfg.data_dir).expanduser())
+        cfg.env, seed=int(cfg.seed), data_dir=Path(cfg.data_dir).expanduser(),
+        cache_dir=Path(cfg.cache_dir).expanduser())
     location = getattr(benchmark, "root", None)
     counts = {s: len(benchmark.episodes(s)) for s in (benchmark.train_split, *benchmark.eval_splits)}
     print(f"{cfg.env.name}: " + ", ".join(f"{s} {n} episodes" for s, n in counts.items())

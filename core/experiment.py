@@ -125,7 +125,7 @@ def _run(cfg: DictConfig, run_dir: Path, logger: MultiLogger) -> dict[str, Any]:
         torch.set_num_threads(int(cfg.num_threads))
     data_dir = Path(cfg.data_dir).expanduser()
     cache_dir = Path(cfg.cache_dir).expanduser()
-    benchmark = _build("envs", cfg.env, seed=int(cfg.seed), data_dir=data_dir)
+    benchmark = _build("envs", cfg.env, seed=int(cfg.seed), data_dir=data_dir, cache_dir=cache_dir)
     encoder = (_build("instruction_encoders", cfg.encoder, benchmark=benchmark, cache_dir=cache_dir)
                if cfg.get("encoder") is not None else None)
     visual = (_build("visual_encoders", cfg.visual, benchmark=benchmark)

@@ -155,13 +155,27 @@ def test_read_back_by_the_simulator_benchmark_and_expert_succeeds(tiny_dataset):
         assert np.mean(sr) >= 0.99 and max(stop_sr) == 0.0
 
 
-def test_same_config_same_bytes_whatever_the_worker_count(tiny_dataset, tmp_path):  # noqa: F811
-    again = generate(tiny_config(workers=2), tmp_path, progress=False)
+def test_same_config_same_bytes_whatever_the_worker_count(tiny_dataset, tmp_path, monkeypatch):  # noqa: F811
+    """Also with a grid cache: the grids the generation built go there, not into the dataset, and
+    the environments of a run read them instead of building them again."""
+    from vln.plugins.envs.vlnce.navgrid import NavGrid
+    from vln.plugins.envs.vlnce.simulator import clear_scene_cache
+
+    again = generate(tiny_config(workers=2), tmp_path / "data", progress=False,
+                     grid_cache=str(tmp_path / "grids"))
     assert again.name == tiny_dataset.name  # the folder is named by the config's hash
     files = sorted(p.relative_to(tiny_dataset) for p in tiny_dataset.rglob("*") if p.is_file())
     assert files == sorted(p.relative_to(again) for p in again.rglob("*") if p.is_file())
     for rel in files:
         assert (tiny_dataset / rel).read_bytes() == (again / rel).read_bytes(), rel
+    houses = sorted(p.stem for p in (again / "scenes").rglob("*.glb"))
+    assert sorted(p.stem.rsplit("-", 1)[0] for p in (tmp_path / "grids").glob("*.npz")) == houses
+    clear_scene_cache()
+    monkeypatch.setattr(NavGrid, "from_mesh", classmethod(lambda *a, **k: pytest.fail("grid built again")))
+    bench = make_benchmark(OmegaConf.structured(tiny_config()), data_dir=tmp_path / "data",
+                           cache_dir=tmp_path)
+    bench.make_env("val_unseen").reset(seed=0)
+    clear_scene_cache()
 
 
 def test_existing_dataset_is_reused(tiny_dataset, monkeypatch):  # noqa: F811

@@ -11,6 +11,7 @@ from rooms_helpers import tiny_config, tiny_dataset  # noqa: F401  (fixture)
 from vln.errors import UserError
 from vln.plugins.envs.rooms import make_benchmark
 from vln.plugins.envs.rooms.house import ROOM_STYLE, ROOM_TYPES, House, load_sidecar
+from vln.plugins.envs.rooms.sampling import goal_object
 from vln.plugins.policies import CMAConfig
 from vln.plugins.policies.cma import factory as cma_factory
 from vln.plugins.policies.room_head import pretrain
@@ -73,6 +74,7 @@ def test_every_step_labels_the_frame_it_shows(tiny_dataset):  # noqa: F811
         house = House.from_sidecar(load_sidecar(sim.scene.spec.path))
         types = np.array([ROOM_TYPES.index(r.type) for r in house.rooms] + [len(ROOM_TYPES)])
         box_room = np.array([b.room for b in house.boxes])
+        box_object = np.array([b.object for b in house.boxes] + [-1])
         done = False
         while not done:
             box = sim.scene.renderer.box
@@ -81,6 +83,8 @@ def test_every_step_labels_the_frame_it_shows(tiny_dataset):  # noqa: F811
             pixel = types[np.where(ids >= 0, box_room[np.maximum(ids, 0)], -1)]
             onehot = np.eye(len(ROOM_TYPES) + 1, dtype=np.float32)[pixel]
             assert np.array_equal(obs["room_types"], onehot.reshape(4, 16, 4, 16, -1).mean((1, 3)))
+            shown = box_object[ids] == goal_object(house, env.unwrapped.goal)
+            assert np.allclose(obs["goal_object"], shown.reshape(4, 16, 4, 16).mean((1, 3)))
             action = 2 if steps % 5 == 4 else int(info["expert_action"])
             obs, _, terminated, truncated, info = env.step(action)
             done, steps = terminated or truncated, steps + 1
@@ -130,6 +134,25 @@ def test_the_first_turn_label_is_the_way_the_expert_turns_before_its_first_step(
     assert "first_turn" not in _bench(tiny_dataset).make_env("val_unseen").reset(seed=0)[0]
 
 
+def test_the_goal_object_label_grows_as_the_expert_walks_up_to_it(tiny_dataset):  # noqa: F811
+    """``goal_object`` shows the object whose standing spot is the goal: absent from most start
+    frames, in the frame where the expert stops, and larger there than its first sight."""
+    env = _bench(tiny_dataset).make_env("train")
+    seen_at_stop, grew, starts = 0, 0, []
+    for _ in range(8):
+        obs, info = env.reset()
+        shares, done = [float(obs["goal_object"].mean())], False
+        while not done:
+            obs, _, terminated, truncated, info = env.step(info["expert_action"])
+            shares.append(float(obs["goal_object"].mean()))
+            done = terminated or truncated
+        first = next((s for s in shares if s > 0), 0.0)
+        seen_at_stop += shares[-1] > 0
+        grew += shares[-1] > first
+        starts.append(shares[0] > 0)
+    assert seen_at_stop >= 7 and grew >= 7 and sum(starts) <= 2
+
+
 def test_room_head_is_on_where_labels_are_and_asked_for_otherwise(tiny_dataset):  # noqa: F811
     head = _policy(_bench(tiny_dataset)).room_head
     assert head is not None and head.next_type is not None and head.first_turn is not None
@@ -137,16 +160,17 @@ def test_room_head_is_on_where_labels_are_and_asked_for_otherwise(tiny_dataset):
     assert _policy(_bench(tiny_dataset), room_head=False).room_head is None
     with pytest.raises(UserError, match="policy.room_head=true needs RGB and room labels"):
         _policy(_bench(tiny_dataset, room_labels=0), room_head=True)
-    for name in ("next_room", "first_turn"):
+    for name in ("next_room", "first_turn", "goal_object"):
         with pytest.raises(UserError, match=f"policy.{name}=true needs the room head"):
             _policy(_bench(tiny_dataset), room_head=False, **{name: True})
 
 
-@pytest.mark.parametrize("words", [(), ("next_room",), ("first_turn",)])
+@pytest.mark.parametrize("words", [(), ("next_room",), ("first_turn",), ("goal_object",)])
 def test_room_head_learns_the_labels_and_the_policy_reads_it(tiny_dataset, words):  # noqa: F811
     bench = _bench(tiny_dataset, resolution=36)
     next_room = "next_room" in words
-    policy = _policy(bench, next_room=next_room, first_turn="first_turn" in words)
+    policy = _policy(bench, next_room=next_room, first_turn="first_turn" in words,
+                     goal_object="goal_object" in words)
     envs = make_vector_env(bench, "train", 1, seed=0)
     try:
         episodes = [collect(policy, envs, 2, beta=1.0, generator=torch.Generator().manual_seed(i), seed=i)
@@ -159,7 +183,7 @@ def test_room_head_learns_the_labels_and_the_policy_reads_it(tiny_dataset, words
     p_goal = out.extras["p_goal"]
     assert p_goal.shape == (*batch.valid.shape, 16) and bool(((p_goal >= 0) & (p_goal <= 1)).all())
     losses = policy.supervised_losses(out.extras, batch.obs, batch.valid)
-    named = {"next_room": "next_type", "first_turn": "first_turn"}
+    named = {"next_room": "next_type", "first_turn": "first_turn", "goal_object": "goal_object"}
     assert set(losses) == {"room_types", "goal_type", *(named[w] for w in words)}
     assert all(bool(torch.isfinite(v)) for v in losses.values())
     before = sum(float(v.detach()) for v in losses.values())
@@ -188,6 +212,13 @@ def test_room_head_learns_the_labels_and_the_policy_reads_it(tiny_dataset, words
             turned = policy.sequence(batch.obs, instruction, batch.prev_actions(), batch.not_done,
                                      valid=batch.valid)
         assert turned.extras["first_turn"].shape == (batch.valid.shape[1], 4)
+        assert not torch.allclose(turned.logits, moved.logits)
+    if "goal_object" in words:  # and on where it sees the goal's object
+        policy.room_head.object_score.bias.data += 3.0
+        with torch.no_grad():
+            turned = policy.sequence(batch.obs, instruction, batch.prev_actions(), batch.not_done,
+                                     valid=batch.valid)
+        assert turned.extras["p_object"].shape == p_goal.shape
         assert not torch.allclose(turned.logits, moved.logits)
 
 

@@ -111,3 +111,34 @@ def test_two_storeys_joined_by_stairs():
     assert grid.is_navigable(np.stack([a, b])).all()
     geo = grid.geodesic_distance(a, b)
     assert np.linalg.norm(a - b) <= geo < 10.0
+
+
+def test_a_saved_grid_loads_back_the_same_and_a_broken_one_is_built_again(tmp_path, monkeypatch, caplog):
+    """With ``grid_cache`` a scene's grid is read from the folder after its first build, gives the
+    same distances and paths, and a truncated file is rebuilt with a warning, not an error."""
+    import vln.plugins.envs.vlnce.simulator as simulator
+
+    scene = tmp_path / "house.glb"
+    box_house().save(scene)
+    spec = SceneSpec(str(scene), "y", grid_cache=str(tmp_path / "grids"))
+    built = load_scene(spec).navgrid
+    (saved,) = (tmp_path / "grids").glob("house-*.npz")
+    simulator.clear_scene_cache()
+    monkeypatch.setattr(NavGrid, "from_mesh", classmethod(lambda *a, **k: pytest.fail("built again")))
+    read = load_scene(spec).navgrid
+    a, b = np.array([-3.0, 0.0, 2.0]), np.array([3.0, 0.0, -2.0])
+    assert read.geodesic_distance(a, b) == pytest.approx(built.geodesic_distance(a, b))
+    assert np.array_equal(read.shortest_path(a, b), built.shortest_path(a, b))
+    assert np.array_equal(read.node_id, built.node_id) and read.spec == built.spec
+    monkeypatch.undo()
+    saved.write_bytes(saved.read_bytes()[:100])
+    simulator.clear_scene_cache()
+    with caplog.at_level("WARNING"):
+        again = load_scene(spec).navgrid
+    assert "does not load" in caplog.text and again.geodesic_distance(a, b) == pytest.approx(
+        built.geodesic_distance(a, b))
+    simulator.clear_scene_cache()
+    other = SceneSpec(str(scene), "y", agent_radius=0.2, grid_cache=str(tmp_path / "grids"))
+    load_scene(other)  # other settings, another file
+    assert len(list((tmp_path / "grids").glob("house-*.npz"))) == 2
+    simulator.clear_scene_cache()

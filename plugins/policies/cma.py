@@ -14,10 +14,12 @@ first GRU also reads the frame's share of each room type (which rooms it has wal
 queries the instruction a second time for the next room on the way, and step 4 reads the per-cell
 chance that the frame shows that room's type. With ``first_turn``, the words' answer to which way
 the route leaves the start (four chances, the same at every step) joins the inputs of the first
-GRU and of step 4. With ``bump_sensor`` (not VLN-CE's either) the previous
-action of steps 1 and 4 is "MOVE_FORWARD, blocked" where the environment's ``blocked`` says so.
-With aux tasks under ``aux_fusion=attention`` the per-task belief GRUs take the second GRU's place
-and their fused state is h²_t. Only the data flow is VLN-CE's; sizes are the config's.
+GRU and of step 4. With ``goal_object``, the per-cell chance that the frame shows the goal's
+object joins the inputs of the first GRU and of step 4 as ``p_goal`` does. With ``bump_sensor``
+(not VLN-CE's either) the previous action of steps 1 and 4 is "MOVE_FORWARD, blocked" where the
+environment's ``blocked`` says so. With aux tasks under ``aux_fusion=attention`` the per-task
+belief GRUs take the second GRU's place and their fused state is h²_t. Only the data flow is
+VLN-CE's; sizes are the config's.
 """
 
 from __future__ import annotations
@@ -64,14 +66,16 @@ class CMAPolicy(RecurrentPolicy):
                                 "(env=rooms, env.room_labels > 0); set policy.room_head=false otherwise")
             next_room = True if cfg.next_room is None else bool(cfg.next_room)
             first_turn = True if cfg.first_turn is None else bool(cfg.first_turn)
+            goal_object = True if cfg.goal_object is None else bool(cfg.goal_object)
             self.room_head = RoomHead(text_size, len(room_types), room_grid, next_room=next_room,
-                                      first_turn=first_turn)
+                                      first_turn=first_turn, goal_object=goal_object)
             self.raw_obs = ("rgb",)
         else:
-            for name in ("next_room", "first_turn"):
+            for name in ("next_room", "first_turn", "goal_object"):
                 if getattr(cfg, name):
                     raise UserError(f"policy.{name}=true needs the room head (policy.room_head)")
         goal_cells = self.room_head.num_cells if self.room_head is not None else 0
+        object_cells = goal_cells if getattr(self.room_head, "object_query", None) is not None else 0
         self.next_room = self.room_head is not None and self.room_head.next_type is not None
         shares = len(room_types) + 1 if self.next_room else 0
         turns = self.room_head.num_turns if self.room_head is not None else 0
@@ -79,7 +83,8 @@ class CMAPolicy(RecurrentPolicy):
         # 0 at an episode's start, a + 1 after action a, num_actions + 1 after a blocked step
         self.prev_action_embedding = nn.Embedding(num_actions + 1 + self.bump_sensor,
                                                   int(cfg.prev_action_size))
-        self.gru = nn.GRU(self.visual_size + int(cfg.prev_action_size) + goal_cells + shares + turns, hidden)
+        gru_in = self.visual_size + int(cfg.prev_action_size) + goal_cells + object_cells + shares + turns
+        self.gru = nn.GRU(gru_in, hidden)
         self.state_q = nn.Linear(hidden, half)
         self.text_k = nn.Linear(text_size, half)
         self.text_q = nn.Linear(text_size, half)
@@ -89,7 +94,7 @@ class CMAPolicy(RecurrentPolicy):
             self.next_k = nn.Linear(text_size, half)
         self._half = half
         compress_in = (hidden + text_size + self.visual_size + int(cfg.prev_action_size)
-                       + goal_cells * (1 + self.next_room) + turns)
+                       + goal_cells * (1 + self.next_room) + object_cells + turns)
         self.compress = nn.Sequential(nn.Linear(compress_in, hidden), nn.ReLU())
         self._build_fusion(aux_cfg, input_size=hidden, hidden_size=hidden, key_size=self.visual_size)
         self.second_gru = nn.GRU(hidden, hidden) if self.fusion is None else None
@@ -120,7 +125,7 @@ class CMAPolicy(RecurrentPolicy):
         cells, shares, turn = [], [], []
         if self.room_head is not None:
             extras.update(self.room_head(obs["rgb"], text, text_mask, valid))
-            cells = [extras["p_goal"]]
+            cells = [extras["p_goal"], *([extras["p_object"]] if "p_object" in extras else [])]
             if self.next_room:
                 shares = [extras["room_types"].softmax(-1).mean(-2)]
             if "first_turn" in extras:
@@ -165,6 +170,8 @@ class CMAPolicy(RecurrentPolicy):
             words.update(next_logits=extras["next_type"][valid], next_type=obs["next_type"][valid])
         if "first_turn" in extras:
             words.update(turn_logits=extras["first_turn"], first_turn=obs["first_turn"][0])
+        if "object" in extras:
+            words.update(object_logits=extras["object"][valid], goal_object=obs["goal_object"][valid])
         return self.room_head.losses(extras["room_types"][valid], extras["goal_type"],
                                      obs["room_types"][valid], obs["goal_type"][0], **words)
 

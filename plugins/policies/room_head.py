@@ -23,6 +23,12 @@ lies from the start (``first``, trained against the label ``first_turn``: ahead,
 behind). Without it the agent set off more than 45° from the route's first leg in 0.45 of the
 unseen episodes, and at seed 0 as often as with its words blanked (docs/agents.md, "The first
 turn").
+
+With ``goal_object``, words pooled by a third query describe the goal's object, and each cell's
+features, gated by them, say how much of the cell shows it (``p_object``, trained against the
+share label ``goal_object``). The room's label is the same at its doorway and at the goal, and
+without a cue of the object a third to a half of the agent's failures stopped in the goal's room
+3.0-4.3 m from the goal, 0.3-2.7 m past the doorway (docs/agents.md, "The goal's object").
 """
 
 from __future__ import annotations
@@ -39,7 +45,8 @@ from vln.plugins.encoders.visual import SimpleCNN
 
 class RoomHead(nn.Module):
     def __init__(self, text_size: int, num_types: int, grid: int, channels: int = 64,
-                 next_room: bool = False, first_turn: bool = False, num_turns: int = 4) -> None:
+                 next_room: bool = False, first_turn: bool = False, num_turns: int = 4,
+                 goal_object: bool = False) -> None:
         super().__init__()
         self.num_types, self.grid = int(num_types), int(grid)
         self.cnn = SimpleCNN(3, (32, channels, channels))
@@ -52,16 +59,24 @@ class RoomHead(nn.Module):
         self.num_turns = int(num_turns) if first_turn else 0  # the classes of labels.FIRST_TURNS
         self.turn_query = nn.Parameter(torch.randn(text_size) * 0.1) if first_turn else None
         self.first_turn = nn.Linear(text_size, num_turns) if first_turn else None
+        self.object_query = nn.Parameter(torch.randn(text_size) * 0.1) if goal_object else None
+        self.object_key = nn.Linear(text_size, channels) if goal_object else None
+        self.object_score = nn.Linear(channels, 1) if goal_object else None
 
     @property
     def num_cells(self) -> int:
         return self.grid * self.grid
 
-    def cells(self, rgb: Tensor) -> Tensor:
-        """(N, H, W, 3) uint8 frames -> (N, cells, num_types + 1) room-type logits."""
+    def features(self, rgb: Tensor) -> Tensor:
+        """(N, H, W, 3) uint8 frames -> (N, cells, channels) features of each cell."""
         x = self.cnn(rgb.permute(0, 3, 1, 2).float() / 255.0)
-        x = F.adaptive_avg_pool2d(x, self.grid).flatten(2).transpose(1, 2) + self.position
-        return self.cell_type(x)
+        return F.adaptive_avg_pool2d(x, self.grid).flatten(2).transpose(1, 2) + self.position
+
+    def object(self, features: Tensor, text: Tensor, text_mask: Tensor) -> Tensor:
+        """(..., B, cells, channels) features and (B, L, D) instruction states -> (..., B, cells)
+        logits of how much of each cell shows the goal's object."""
+        words = self.object_key(_pool(text, text_mask, self.object_query))
+        return self.object_score(features * words.unsqueeze(-2)).squeeze(-1)
 
     def goal(self, text: Tensor, text_mask: Tensor) -> Tensor:
         """(B, L, D) instruction states -> (B, num_types) logits of the goal room's type."""
@@ -74,20 +89,25 @@ class RoomHead(nn.Module):
     def forward(self, rgb: Tensor, text: Tensor, text_mask: Tensor, valid: Tensor | None
                 ) -> dict[str, Tensor]:
         """(T, B, H, W, 3) frames -> ``room_types`` (T, B, cells, K + 1) and ``goal_type`` (B, K)
-        logits, and ``p_goal`` (T, B, cells). Padded steps (``valid`` False) are left zero."""
+        logits, and ``p_goal`` (T, B, cells); with ``goal_object`` also ``object`` logits and
+        ``p_object`` (T, B, cells). Padded steps (``valid`` False) are left zero."""
         steps, batch = rgb.shape[:2]
         if valid is None:
-            cell_logits = self.cells(rgb.flatten(0, 1)).unflatten(0, (steps, batch))
+            features = self.features(rgb.flatten(0, 1)).unflatten(0, (steps, batch))
         else:
-            real = self.cells(rgb[valid])
-            cell_logits = real.new_zeros(steps, batch, *real.shape[1:])
-            cell_logits[valid] = real
+            real = self.features(rgb[valid])
+            features = real.new_zeros(steps, batch, *real.shape[1:])
+            features[valid] = real
+        cell_logits = self.cell_type(features)
         goal_logits = self.goal(text, text_mask)
         shown = cell_logits.softmax(-1)[..., :self.num_types]
         p_goal = (shown * goal_logits.softmax(-1)[None, :, None]).sum(-1)
         out = {"room_types": cell_logits, "goal_type": goal_logits, "p_goal": p_goal}
         if self.first_turn is not None:
             out["first_turn"] = self.first(text, text_mask)
+        if self.object_query is not None:
+            out["object"] = self.object(features, text, text_mask)
+            out["p_object"] = out["object"].sigmoid()
         return out
 
     def next(self, attended_text: Tensor, cell_logits: Tensor) -> dict[str, Tensor]:
@@ -100,11 +120,13 @@ class RoomHead(nn.Module):
     @staticmethod
     def losses(cell_logits: Tensor, goal_logits: Tensor, room_types: Tensor, goal_type: Tensor,
                next_logits: Tensor | None = None, next_type: Tensor | None = None,
-               turn_logits: Tensor | None = None, first_turn: Tensor | None = None) -> dict[str, Tensor]:
+               turn_logits: Tensor | None = None, first_turn: Tensor | None = None,
+               object_logits: Tensor | None = None, goal_object: Tensor | None = None) -> dict[str, Tensor]:
         """Cross-entropy of the (n, cells, K + 1) cell logits against the (n, g, g, K + 1) label
         shares, of the (B, K) goal logits against the (B,) goal room types, and, given them, of the
-        (n, K) next-room logits against the (n,) next rooms' types and of the (B, num_turns)
-        first-turn logits against the (B,) first turns."""
+        (n, K) next-room logits against the (n,) next rooms' types, of the (B, num_turns)
+        first-turn logits against the (B,) first turns and of the (n, cells) object logits
+        against the (n, g, g) shares of the goal's object (binary, the share the target)."""
         target = room_types.flatten(1, 2).to(cell_logits.dtype)
         cells = -(target * cell_logits.log_softmax(-1)).sum(-1).mean()
         losses = {"room_types": cells, "goal_type": F.cross_entropy(goal_logits, goal_type.long())}
@@ -112,6 +134,9 @@ class RoomHead(nn.Module):
             losses["next_type"] = F.cross_entropy(next_logits, next_type.long())
         if turn_logits is not None:
             losses["first_turn"] = F.cross_entropy(turn_logits, first_turn.long())
+        if object_logits is not None:
+            losses["goal_object"] = F.binary_cross_entropy_with_logits(
+                object_logits, goal_object.flatten(1).to(object_logits.dtype))
         return losses
 
 
@@ -144,10 +169,15 @@ def pretrain(policy: Any, episodes: Any, optimizer: torch.optim.Optimizer, *, up
         pick = torch.from_numpy(rng.choice(len(t), size=min(frames, len(t)), replace=False))
         t, b = t[pick], b[pick]
         text, mask = policy.encode_instruction(batch.instructions)
-        turns = ({"turn_logits": head.first(text, mask), "first_turn": batch.obs["first_turn"][0]}
-                 if head.first_turn is not None else {})
-        parts = head.losses(head.cells(batch.obs["rgb"][t, b]), head.goal(text, mask),
-                            batch.obs["room_types"][t, b], batch.obs["goal_type"][0], **turns)
+        features = head.features(batch.obs["rgb"][t, b])
+        words = {}
+        if head.first_turn is not None:
+            words.update(turn_logits=head.first(text, mask), first_turn=batch.obs["first_turn"][0])
+        if head.object_query is not None:
+            words.update(object_logits=head.object(features, text[b], mask[b]),
+                         goal_object=batch.obs["goal_object"][t, b])
+        parts = head.losses(head.cell_type(features), head.goal(text, mask),
+                            batch.obs["room_types"][t, b], batch.obs["goal_type"][0], **words)
         loss = sum(parts.values())
         optimizer.zero_grad(set_to_none=True)
         loss.backward()

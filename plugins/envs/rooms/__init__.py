@@ -7,11 +7,11 @@ one loader and one simulator for generated and real data.
 
 Public API:
   ``RoomsConfig``  the Hydra config of ``env=rooms`` (generation sizes + sensor/sim options).
-  ``generate(cfg, out_dir, progress=True) -> Path``  generate the dataset of ``cfg`` (a
+  ``generate(cfg, out_dir, progress=True, grid_cache="") -> Path``  generate the dataset of ``cfg`` (a
       ``RoomsConfig`` or its DictConfig) under the folder ``out_dir`` as ``out_dir/rooms-<hash>``
       and return that path; a dataset already there is reused. The env factory calls it, so
       ``vln data generate env=rooms [env.<field>=...]`` and the first run both generate.
-  ``make_benchmark(cfg, *, seed, data_dir)``  the env factory: a ``RoomsBenchmark`` (the
+  ``make_benchmark(cfg, *, seed, data_dir, cache_dir)``  the env factory: a ``RoomsBenchmark`` (the
       simulator's ``VLNCEBenchmark`` plus ``root``, the dataset folder, and ``summary``).
 
 Modules: ``house`` (floor plans, furniture, ``.glb`` + sidecar), ``language`` (instructions),
@@ -75,6 +75,9 @@ class RoomsConfig:
     # loaded houses kept per process (~40 MB each): above the training houses, a shuffled round
     # finds every house loaded rather than building its grid again (~0.4 s a reset)
     scene_cache: int = 32
+    # keep each house's built navigation grid in the run's cache_dir (grids/), so that a process
+    # loading it again reads it (0.1 s) instead of building it from the mesh (1.5 s)
+    grid_cache: bool = True
     # grid of room-type labels on the training split's frames (``labels.RoomLabels``), what the
     # CMA policy's room head learns from; 0: none
     room_labels: int = 4
@@ -84,7 +87,7 @@ class RoomsConfig:
     workers: int = 2  # generation processes
 
 
-def generate(cfg: Any, out_dir: str | Path, progress: bool = True) -> Path:
+def generate(cfg: Any, out_dir: str | Path, progress: bool = True, grid_cache: str = "") -> Path:
     from .dataset import ensure, spec_from_config
 
     return ensure(
@@ -92,17 +95,20 @@ def generate(cfg: Any, out_dir: str | Path, progress: bool = True) -> Path:
         Path(out_dir).expanduser(),
         workers=int(getattr(cfg, "workers", 2) or 1),
         progress=progress,
+        grid_cache=grid_cache,
     )
 
 
-def make_benchmark(cfg: Any, *, seed: int = 0, data_dir: Path | None = None, **_: Any) -> Any:
+def make_benchmark(cfg: Any, *, seed: int = 0, data_dir: Path | None = None, cache_dir: Path | None = None,
+                   **_: Any) -> Any:
     """Factory of ``env=rooms``: generate the dataset if needed, then a ``RoomsBenchmark`` over it."""
     from vln.plugins.envs.vlnce.config import SimSettings
 
     from .benchmark import RoomsBenchmark
 
     del seed  # the dataset has its own seed (cfg.seed); the run seed drives the episode order
-    root = generate(cfg, Path(cfg.data_dir or data_dir or "data").expanduser())
+    grids = str(Path(cache_dir) / "grids") if cfg.grid_cache and cache_dir else ""
+    root = generate(cfg, Path(cfg.data_dir or data_dir or "data").expanduser(), grid_cache=grids)
     size = (int(cfg.resolution), int(cfg.resolution))
     settings = SimSettings.from_preset(
         "r2r",
@@ -124,6 +130,7 @@ def make_benchmark(cfg: Any, *, seed: int = 0, data_dir: Path | None = None, **_
         expert_goal_radius=float(cfg.expert_goal_radius),
         use_box_renderer=True,
         scene_cache=int(cfg.scene_cache),
+        grid_cache=grids,
     )
     return RoomsBenchmark(
         root, settings=settings, train_split=cfg.train_split, eval_splits=tuple(cfg.eval_splits),

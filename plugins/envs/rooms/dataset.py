@@ -105,6 +105,7 @@ class _HouseJob:
     spec: GenerationSpec
     scenes_dir: str
     paths: tuple[tuple[str, int], ...]  # (split, number of paths) in generation order
+    grid_cache: str = ""  # where the house's navigation grid is saved for the runs (``SceneSpec``)
 
 
 def spec_from_config(cfg: Any) -> GenerationSpec:
@@ -120,12 +121,13 @@ def dataset_dir(data_dir: Path, spec: GenerationSpec) -> Path:
     return Path(data_dir) / f"rooms-{spec.digest()}"
 
 
-def ensure(spec: GenerationSpec, data_dir: Path, *, workers: int = 2, progress: bool = True) -> Path:
+def ensure(spec: GenerationSpec, data_dir: Path, *, workers: int = 2, progress: bool = True,
+           grid_cache: str = "") -> Path:
     """The dataset folder for ``spec`` under ``data_dir``, generated first if it is not there."""
     out = dataset_dir(data_dir, spec)
     if (out / "dataset.json").is_file():
         return out
-    return generate_into(spec, out, workers=workers, progress=progress)
+    return generate_into(spec, out, workers=workers, progress=progress, grid_cache=grid_cache)
 
 
 def _house_seed(spec: GenerationSpec, group: str, index: int) -> int:
@@ -136,7 +138,7 @@ def _share(total: int, parts: int) -> list[int]:
     return [total // parts + (1 if k < total % parts else 0) for k in range(parts)]
 
 
-def _jobs(spec: GenerationSpec, scenes_dir: Path) -> list[_HouseJob]:
+def _jobs(spec: GenerationSpec, scenes_dir: Path, grid_cache: str = "") -> list[_HouseJob]:
     per = spec.instructions_per_path
 
     def paths(n_episodes: int) -> int:
@@ -156,6 +158,7 @@ def _jobs(spec: GenerationSpec, scenes_dir: Path) -> list[_HouseJob]:
                 spec,
                 str(scenes_dir),
                 (("train", train[i]), ("val_seen", seen[i])),
+                grid_cache,
             )
         )
     for group, n_houses, n_eps in (
@@ -165,7 +168,8 @@ def _jobs(spec: GenerationSpec, scenes_dir: Path) -> list[_HouseJob]:
         share = _share(paths(n_eps), n_houses)
         for i in range(n_houses):
             jobs.append(
-                _HouseJob(group, i, _house_seed(spec, group, i), spec, str(scenes_dir), ((group, share[i]),))
+                _HouseJob(group, i, _house_seed(spec, group, i), spec, str(scenes_dir), ((group, share[i]),),
+                          grid_cache)
             )
     return jobs
 
@@ -184,7 +188,8 @@ def _run_job(job: _HouseJob) -> list[dict[str, Any]]:
     glb = Path(job.scenes_dir) / f"{name}.glb"
     house.save(glb)
     scene = load_scene(
-        SceneSpec(str(glb), "y", spec.cell_size, spec.agent_radius, spec.agent_height, spec.max_climb, True)
+        SceneSpec(str(glb), "y", spec.cell_size, spec.agent_radius, spec.agent_height, spec.max_climb, True,
+                  job.grid_cache)
     )
     sim = Simulator(
         scene, forward_step=spec.forward_step, turn_angle=spec.turn_angle, allow_sliding=spec.allow_sliding
@@ -248,8 +253,10 @@ def _r(v: Iterable[float]) -> list[float]:
     return [round(float(x), 4) for x in v]
 
 
-def generate_into(spec: GenerationSpec, out: Path, *, workers: int = 2, progress: bool = True) -> Path:
-    """Generate the dataset of ``spec`` as folder ``out`` (atomically); returns ``out``."""
+def generate_into(spec: GenerationSpec, out: Path, *, workers: int = 2, progress: bool = True,
+                  grid_cache: str = "") -> Path:
+    """Generate the dataset of ``spec`` as folder ``out`` (atomically); returns ``out``. With
+    ``grid_cache`` each house's grid, built to sample its paths, is kept there for the runs."""
     from vln.plugins.envs.rooms.language import tokenize
     from vln.plugins.envs.vlnce.episodes import VLNEpisode, write_r2r
 
@@ -262,7 +269,7 @@ def generate_into(spec: GenerationSpec, out: Path, *, workers: int = 2, progress
     scenes.mkdir(parents=True)
     start = time.monotonic()
     try:
-        jobs = _jobs(spec, scenes)
+        jobs = _jobs(spec, scenes, grid_cache)
         results = _map(jobs, workers, progress)
         by_split = {
             split: _select(

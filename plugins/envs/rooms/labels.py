@@ -18,6 +18,9 @@ belongs to one room. Four keys are added:
   (within 45°), 1 left, 2 right, 3 behind (135° or more): what the instruction's first words say
   ("turn back", "make a left", ...; ``language.Phraser.turn``). It is the episode's, the same at
   every step.
+- ``goal_object`` (grid, grid): per cell, the share of its pixels showing the goal's object, the one
+  the instruction's last words describe ("... the white basin beside the blue toilet"). Its size in
+  the frame says how near the goal is: the room's label is the same at its doorway and at the goal.
 """
 
 from __future__ import annotations
@@ -32,6 +35,7 @@ from gymnasium import spaces
 from vln.errors import UserError
 from vln.plugins.envs.rooms.house import ROOM_TYPES, House, load_sidecar
 from vln.plugins.envs.rooms.language import signed_angle
+from vln.plugins.envs.rooms.sampling import goal_object
 from vln.plugins.envs.vlnce.simulator import forward_vector, heading_from_quaternion
 
 NUM_CLASSES = len(ROOM_TYPES) + 1
@@ -54,22 +58,26 @@ class RoomLabels(gymnasium.ObservationWrapper):
             "goal_type": spaces.Discrete(len(ROOM_TYPES)),
             "next_type": spaces.Discrete(len(ROOM_TYPES)),
             "first_turn": spaces.Discrete(len(FIRST_TURNS)),
+            "goal_object": spaces.Box(0.0, 1.0, (grid, grid), np.float32),
         })
-        # per scene path: (house, room of each box, type of each room with "other" appended last)
-        self._houses: dict[str, tuple[House, np.ndarray, np.ndarray]] = {}
-        # the episode's own labels, (episode, goal room, first turn): a fifth of a step's labelling
-        self._episode: tuple[Any, int, int] | None = None
+        # per scene path: (house, room of each box, type of each room with "other" appended last,
+        # object of each box, -1 for none and a last -1 for pixels that show no box)
+        self._houses: dict[str, tuple[House, np.ndarray, np.ndarray, np.ndarray]] = {}
+        # the episode's own labels, (episode, goal room, first turn, goal object): a fifth of a
+        # step's labelling
+        self._episode: tuple[Any, int, int, int] | None = None
 
-    def _house(self, path: str) -> tuple[House, np.ndarray, np.ndarray]:
+    def _house(self, path: str) -> tuple[House, np.ndarray, np.ndarray, np.ndarray]:
         if path not in self._houses:
             house = House.from_sidecar(load_sidecar(Path(path)))
             room_type = np.array([ROOM_TYPES.index(r.type) for r in house.rooms] + [len(ROOM_TYPES)])
-            self._houses[path] = house, np.array([b.room for b in house.boxes]), room_type
+            self._houses[path] = (house, np.array([b.room for b in house.boxes]), room_type,
+                                  np.array([b.object for b in house.boxes] + [-1]))
         return self._houses[path]
 
     def observation(self, observation: dict[str, Any]) -> dict[str, Any]:
         sim = self.env.unwrapped.sim
-        house, box_room, room_type = self._house(str(sim.scene.spec.path))
+        house, box_room, room_type, box_object = self._house(str(sim.scene.spec.path))
         if sim.scene.renderer.box is None:
             raise UserError(f"room labels need the box renderer, which scene {sim.scene.spec.path} lacks")
         ids = sim.scene.renderer.box.box_ids(sim.eye, sim.state.heading, sim.sensors.rgb_camera)
@@ -77,18 +85,22 @@ class RoomLabels(gymnasium.ObservationWrapper):
         g = self.grid
         counts = np.bincount((self._cell * NUM_CLASSES + pixel_type).ravel(), minlength=g * g * NUM_CLASSES)
         shares = (counts.reshape(g, g, NUM_CLASSES) / float(pixel_type.size // (g * g))).astype(np.float32)
-        episode = self.env.unwrapped.episode
+        episode, goal = self.env.unwrapped.episode, self.env.unwrapped.goal
         if self._episode is None or self._episode[0] is not episode:
-            self._episode = (episode, int(house.room_at(self.env.unwrapped.goal)[0]),
+            self._episode = (episode, int(house.room_at(goal)[0]),
                              first_turn(np.asarray(episode.reference_path),
-                                        heading_from_quaternion(episode.start_rotation)))
-        _, goal_room, turn = self._episode
-        rooms = house.room_at(np.vstack([sim.state.position, sim.grid.route(sim.state.position,
-                                                                             self.env.unwrapped.goal)]))
+                                        heading_from_quaternion(episode.start_rotation)),
+                             goal_object(house, np.asarray(goal).reshape(-1)))
+        _, goal_room, turn, target = self._episode
+        on_target = (box_object[ids] == target).ravel()
+        object_share = np.bincount(self._cell.ravel(), weights=on_target, minlength=g * g)
+        object_share = (object_share.reshape(g, g) / float(pixel_type.size // (g * g))).astype(np.float32)
+        rooms = house.room_at(np.vstack([sim.state.position, sim.grid.route(sim.state.position, goal)]))
         ahead = rooms[(rooms != rooms[0]) & (rooms >= 0)]
         next_room = int(ahead[0]) if len(ahead) else goal_room
         return {**observation, "room_types": shares, "goal_type": np.int64(room_type[goal_room]),
-                "next_type": np.int64(room_type[next_room]), "first_turn": np.int64(turn)}
+                "next_type": np.int64(room_type[next_room]), "first_turn": np.int64(turn),
+                "goal_object": object_share}
 
 
 def first_turn(path: np.ndarray, heading: float, ahead: float = 1.0) -> int:

@@ -16,11 +16,13 @@ of doorways and off furniture corners, as a person walks; the ``_gt`` follower p
 from __future__ import annotations
 
 import math
+from collections.abc import Iterator
 from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
 
+from vln.errors import UserError
 from vln.plugins.envs.rooms.house import House, Object
 
 STOP, FORWARD, LEFT, RIGHT = 0, 1, 2, 3
@@ -55,26 +57,47 @@ class PathSample:
         return [0.0, math.sin(self.heading / 2), 0.0, math.cos(self.heading / 2)]
 
 
+def _stand_points(o: Object) -> Iterator[np.ndarray]:
+    """Where one could stand to use ``o``, in the order ``goal_spots`` tries them: in front of it,
+    beside it, behind it, each at three gaps."""
+    cx, cz = (o.lo[0] + o.hi[0]) / 2, (o.lo[2] + o.hi[2]) / 2
+    half = np.array([(o.hi[0] - o.lo[0]) / 2, (o.hi[2] - o.lo[2]) / 2])
+    fronts = [o.front, (o.front[1], o.front[0]), (-o.front[1], -o.front[0]), (-o.front[0], -o.front[1])]
+    for fx, fz in fronts:
+        for gap in (0.45, 0.65, 0.85):
+            yield np.array([cx + fx * (half[0] + gap), 0.0, cz + fz * (half[1] + gap)])
+
+
 def goal_spots(house: House, grid: Any) -> dict[int, np.ndarray]:
     """Where to stand for each describable object: in front of it, else beside it, on the floor."""
     spots: dict[int, np.ndarray] = {}
     for o in house.objects:
         if not house.describable(o):
             continue
-        cx, cz = (o.lo[0] + o.hi[0]) / 2, (o.lo[2] + o.hi[2]) / 2
-        half = np.array([(o.hi[0] - o.lo[0]) / 2, (o.hi[2] - o.lo[2]) / 2])
-        fronts = [o.front, (o.front[1], o.front[0]), (-o.front[1], -o.front[0]), (-o.front[0], -o.front[1])]
-        for fx, fz in fronts:
-            for gap in (0.45, 0.65, 0.85):
-                p = np.array([cx + fx * (half[0] + gap), 0.0, cz + fz * (half[1] + gap)])
-                if house.room_at(p)[0] != o.room:
-                    continue
-                if grid.is_navigable(p[None])[0]:
-                    spots[o.id] = grid.snap(p)
-                    break
-            if o.id in spots:
+        for p in _stand_points(o):
+            if house.room_at(p)[0] == o.room and grid.is_navigable(p[None])[0]:
+                spots[o.id] = grid.snap(p)
                 break
     return spots
+
+
+def goal_object(house: House, goal: np.ndarray, tolerance: float = 0.05) -> int:
+    """The id of the object whose spot (``goal_spots``) is ``goal``: episodes keep only the position.
+
+    Over 950 goals of the default dataset the goal's own stand point lay within 1e-4 m of it and
+    every other describable object's of its room at least 0.026 m away."""
+    room = int(house.room_at(np.asarray(goal, dtype=np.float64)[None])[0])
+    best, best_distance = -1, tolerance
+    for o in house.objects:
+        if o.room != room or not house.describable(o):
+            continue
+        distance = min(math.hypot(p[0] - goal[0], p[2] - goal[2]) for p in _stand_points(o))
+        if distance < best_distance:
+            best, best_distance = o.id, distance
+    if best < 0:
+        raise UserError(f"no object of room {room} of house {house.seed} has its standing spot at the goal "
+                        f"{[round(float(v), 3) for v in goal]}")
+    return best
 
 
 class Planner:

@@ -22,13 +22,14 @@ from .config import SimSettings, VLNCEConfig, settings_from_config
 __all__ = ["SimSettings", "VLNCEConfig", "make_benchmark", "register_envs"]
 
 
-def make_benchmark(cfg: Any, *, seed: int = 0, data_dir: Path | None = None, **_: Any) -> Any:
+def make_benchmark(cfg: Any, *, seed: int = 0, data_dir: Path | None = None, cache_dir: Path | None = None,
+                   **_: Any) -> Any:
     """Factory of ``env=vlnce``: a ``VLNCEBenchmark`` over ``cfg.data_root`` (default ``data_dir``)."""
     from .benchmark import VLNCEBenchmark
 
     root = Path(cfg.data_root) if cfg.data_root else Path(data_dir or ".")
     return VLNCEBenchmark(root / cfg.episodes_dir, root / cfg.scenes_dir, dataset=cfg.dataset,
-                          settings=settings_from_config(cfg), train_split=cfg.train_split,
+                          settings=settings_from_config(cfg, cache_dir), train_split=cfg.train_split,
                           eval_splits=tuple(cfg.eval_splits), roles=tuple(cfg.roles),
                           languages=tuple(cfg.languages), skip_invalid=bool(cfg.skip_invalid))
 

@@ -13,6 +13,7 @@ LOOK_UP/LOOK_DOWN 30 degrees, sliding off. Any field set in the config overrides
 from __future__ import annotations
 
 from dataclasses import dataclass, field, fields, replace
+from pathlib import Path
 from typing import Any
 
 from vln.errors import UserError
@@ -44,6 +45,7 @@ class SimSettings:
     success_distance: float = 3.0
     use_box_renderer: bool = True
     scene_cache: int = 32  # scenes kept loaded per process
+    grid_cache: str = ""  # a folder for the scenes' built navigation grids ("": build at every load)
     success_reward: float = 2.5
     slack_reward: float = -0.01
 
@@ -107,10 +109,14 @@ class VLNCEConfig:
     skip_invalid: bool = False
     expert_goal_radius: float = 0.5
     use_box_renderer: bool = True
+    # keep each scene's built navigation grid in the run's cache_dir (grids/): a Matterport3D
+    # house takes seconds to build each time a process loads it
+    grid_cache: bool = True
 
 
-def settings_from_config(cfg: Any) -> SimSettings:
-    """Resolve a ``VLNCEConfig`` (dataclass or DictConfig) against its preset."""
+def settings_from_config(cfg: Any, cache_dir: Path | None = None) -> SimSettings:
+    """Resolve a ``VLNCEConfig`` (dataclass or DictConfig) against its preset; grids are cached
+    under ``cache_dir`` where it is given."""
 
     def get(name: str) -> Any:
         return getattr(cfg, name, None)
@@ -135,4 +141,5 @@ def settings_from_config(cfg: Any) -> SimSettings:
         forward_step=get("forward_step"), turn_angle=get("turn_angle"), tilt_angle=get("tilt_angle"),
         allow_sliding=get("allow_sliding"), max_steps=get("max_steps"), up_axis=get("up_axis"),
         expert_goal_radius=get("expert_goal_radius"), use_box_renderer=get("use_box_renderer"),
+        grid_cache=str(Path(cache_dir) / "grids") if get("grid_cache") and cache_dir else None,
     )

@@ -75,7 +75,7 @@ def instruction_space(episodes: Sequence[VLNEpisode]) -> spaces.Text:
 
 def scene_spec(ep: VLNEpisode, s: SimSettings) -> SceneSpec:
     return SceneSpec(ep.scene_path, s.up_axis, s.cell_size, s.agent_radius, s.agent_height, s.max_climb,
-                     s.use_box_renderer)
+                     s.use_box_renderer, s.grid_cache)
 
 
 class VLNCEEnv(gymnasium.Env):

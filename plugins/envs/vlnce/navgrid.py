@@ -31,8 +31,11 @@ checks into straight segments, like habitat's ``get_straight_shortest_path_point
 
 from __future__ import annotations
 
+import io
+import json
 import math
-from dataclasses import dataclass
+from dataclasses import asdict, dataclass
+from pathlib import Path
 
 import numpy as np
 import trimesh
@@ -41,6 +44,7 @@ from scipy.sparse.csgraph import connected_components, dijkstra
 from scipy.spatial import cKDTree
 
 from vln.errors import UserError
+from vln.io import atomic_write_bytes
 
 from .mesh import SceneMesh
 from .raycast import RayCaster
@@ -68,15 +72,7 @@ class NavGrid:
 
     def __init__(self, origin: tuple[float, float], layer_h: np.ndarray, free: np.ndarray,
                  spec: NavGridSpec, source: str = "mesh") -> None:
-        self.origin = (float(origin[0]), float(origin[1]))
-        self.spec = spec
-        self.cell_size = spec.cell_size
-        self.agent_radius = spec.agent_radius
-        self.agent_height = spec.agent_height
-        self.max_climb = spec.max_climb
-        self.source = source
-        self.shape = layer_h.shape[:2]  # (nz, nx)
-        self.layer_h = layer_h
+        self._describe(origin, layer_h, spec, source)
         node_id = np.full(layer_h.shape, -1, dtype=np.int64)
         node_id[free] = np.arange(int(free.sum()))
         graph, positions = _build_graph(layer_h, node_id, self.origin, spec)
@@ -91,10 +87,26 @@ class NavGrid:
             node_id[valid] = remap[node_id[valid]]
             graph = graph[keep][:, keep].tocsr()
             positions = positions[keep]
+        self._index(node_id, graph, positions)
+
+    def _describe(self, origin: tuple[float, float], layer_h: np.ndarray, spec: NavGridSpec,
+                  source: str) -> None:
+        self.origin = (float(origin[0]), float(origin[1]))
+        self.spec = spec
+        self.cell_size = spec.cell_size
+        self.agent_radius = spec.agent_radius
+        self.agent_height = spec.agent_height
+        self.max_climb = spec.max_climb
+        self.source = source
+        self.shape = layer_h.shape[:2]  # (nz, nx)
+        self.layer_h = layer_h
+
+    def _index(self, node_id: np.ndarray, graph: csr_matrix, positions: np.ndarray) -> None:
+        """The lookups every query uses, from the kept nodes."""
         self.node_id = node_id
         self._flat_id = node_id.reshape(-1, node_id.shape[-1])
         # Heights of removed layers become inf so a lookup can never match them.
-        self._flat_h = np.where(node_id >= 0, layer_h, np.inf).reshape(self._flat_id.shape)
+        self._flat_h = np.where(node_id >= 0, self.layer_h, np.inf).reshape(self._flat_id.shape)
         self.graph: csr_matrix = graph
         self.positions = positions  # (N, 3) node centres on the floor
         self._tree = cKDTree(positions)
@@ -145,6 +157,28 @@ class NavGrid:
         _remove_obstructed(layer_h, mesh, (float(lo[0]), float(lo[2])), spec)
         free = _inflate(layer_h, spec)
         return cls((float(lo[0]), float(lo[2])), layer_h, free, spec, source)
+
+    # ------------------------------------------------------------------ on disk
+    def save(self, path: Path) -> Path:
+        """The grid as plain arrays (npz, read back without unpickling), written atomically, so a
+        process that loads the scene again skips the rays and the graph (0.9 s a generated house)."""
+        buffer = io.BytesIO()
+        np.savez_compressed(buffer, origin=np.array(self.origin), layer_h=self.layer_h, node_id=self.node_id,
+                 indptr=self.graph.indptr, indices=self.graph.indices, data=self.graph.data,
+                 positions=self.positions, spec=np.array(json.dumps(asdict(self.spec))))
+        return atomic_write_bytes(path, buffer.getvalue())
+
+    @classmethod
+    def load(cls, path: Path, source: str) -> NavGrid:
+        """A grid ``save`` wrote; ``source`` names the scene it was built from, for error messages."""
+        with np.load(path, allow_pickle=False) as z:
+            n = len(z["positions"])
+            grid = cls.__new__(cls)
+            spec = NavGridSpec(**json.loads(str(z["spec"])))
+            grid._describe(tuple(z["origin"]), z["layer_h"], spec, source)
+            grid._index(z["node_id"], csr_matrix((z["data"], z["indices"], z["indptr"]), shape=(n, n)),
+                        z["positions"])
+        return grid
 
     # ------------------------------------------------------------------ point queries
     def node_of(self, points: np.ndarray, tolerance: float | None = None) -> np.ndarray:

@@ -10,7 +10,10 @@ the obstacle. Either way a step never ends off the navigable area.
 
 from __future__ import annotations
 
+import hashlib
+import logging
 import math
+import zipfile
 from collections import OrderedDict
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -26,6 +29,9 @@ STOP, MOVE_FORWARD, TURN_LEFT, TURN_RIGHT, LOOK_UP, LOOK_DOWN = range(6)
 ACTION_NAMES = ("STOP", "MOVE_FORWARD", "TURN_LEFT", "TURN_RIGHT", "LOOK_UP", "LOOK_DOWN")
 _EPS = 1e-6
 _MIN_PROGRESS = 0.02  # metres of geodesic progress that make a colliding forward step worth taking
+log = logging.getLogger(__name__)
+# the modules that build a grid from a scene file
+_GRID_CODE = tuple(Path(__file__).with_name(name) for name in ("navgrid.py", "raycast.py", "mesh.py"))
 
 
 def heading_from_quaternion(q: np.ndarray | list[float]) -> float:
@@ -87,6 +93,9 @@ class SceneSpec:
     agent_height: float = 1.5
     max_climb: float = 0.2
     use_boxes: bool = True
+    # a folder of built grids (``NavGrid.save``), keyed by the scene file's bytes and the grid's
+    # settings; "" builds the grid from the mesh at every load
+    grid_cache: str = ""
 
 
 @dataclass
@@ -128,11 +137,35 @@ def _load_scene(spec: SceneSpec) -> Scene:
     path = Path(spec.path)
     mesh = load_mesh(path, spec.up_axis)
     caster = RayCaster(mesh)
-    grid = NavGrid.from_mesh(mesh, cell_size=spec.cell_size, agent_radius=spec.agent_radius,
-                             agent_height=spec.agent_height, max_climb=spec.max_climb)
+    grid = _grid(spec, mesh)
     side = sidecar_path(path)
     boxes = Boxes.load(side, spec.up_axis) if spec.use_boxes and side.is_file() else None
     return Scene(mesh, grid, Renderer(mesh, boxes, caster), spec)
+
+
+def _grid(spec: SceneSpec, mesh: SceneMesh) -> NavGrid:
+    """The scene's grid, from ``spec.grid_cache`` where it was saved before (a file that does not
+    load is built and written again)."""
+    def build() -> NavGrid:
+        return NavGrid.from_mesh(mesh, cell_size=spec.cell_size, agent_radius=spec.agent_radius,
+                                 agent_height=spec.agent_height, max_climb=spec.max_climb)
+
+    if not spec.grid_cache:
+        return build()
+    key = hashlib.sha256(Path(spec.path).read_bytes())
+    for code in _GRID_CODE:  # a grid built by other code is another grid
+        key.update(code.read_bytes())
+    settings = (spec.up_axis, spec.cell_size, spec.agent_radius, spec.agent_height, spec.max_climb)
+    key.update(repr(settings).encode())
+    cached = Path(spec.grid_cache).expanduser() / f"{Path(spec.path).stem}-{key.hexdigest()[:16]}.npz"
+    if cached.is_file():
+        try:
+            return NavGrid.load(cached, str(spec.path))
+        except (OSError, ValueError, KeyError, TypeError, EOFError, zipfile.BadZipFile) as err:
+            log.warning("navigation grid %s does not load (%s); building it again", cached, err)
+    grid = build()
+    grid.save(cached)
+    return grid
 
 
 @dataclass
