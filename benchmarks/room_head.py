@@ -9,7 +9,9 @@ mostly (> 1/2) of one class whose most likely class is that one; the share of ep
 goal-room type it names; the AUC of its ``p_goal`` at telling cells mostly of the goal's room
 type from the others; and, for a head with ``next_room``, the share of steps at which the policy
 names the type of the next room on the way (the label ``next_type``); for one with
-``first_turn``, the share of episodes whose first turn it names from the words (``first_turn``).
+``first_turn``, the share of episodes whose first turn it names from the words (``first_turn``);
+for one with ``goal_object``, the AUC of its ``p_object`` at telling cells that show the goal's
+object (a tenth of the cell or more, the label ``goal_object``) from the others.
 Overrides are those the checkpoint's run was started with.
 """
 
@@ -19,6 +21,7 @@ import platform
 import sys
 from collections import defaultdict
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -41,6 +44,7 @@ def main() -> None:
     env = RoomLabels(benchmark.make_env(args.split), benchmark.room_label_grid)
     count = min(args.episodes, len(env.unwrapped.episodes))
     cell_hits, cells, goal_hits, next_hits, turn_hits, steps, scores, labels = 0, 0, 0, 0, 0, 0, [], []
+    object_scores, object_labels = [], []
     with progress(count, "expert episodes") as bar, torch.no_grad():
         for _ in range(count):
             obs, info = env.reset()
@@ -71,6 +75,10 @@ def main() -> None:
             goal_hits += int(int(out["goal_type"][0].argmax()) == goal)
             if "first_turn" in out:
                 turn_hits += int(int(out["first_turn"][0].argmax()) == int(obs["first_turn"]))
+            if "p_object" in out:
+                object_scores.append(out["p_object"][:, 0].flatten().numpy())
+                shown = np.stack(frames["goal_object"]).reshape(len(actions), -1)
+                object_labels.append(shown.flatten() >= 0.1)
             scores.append(out["p_goal"][:, 0].flatten().numpy())
             labels.append(target[..., goal].flatten() > 0.5)
             bar.advance()
@@ -79,12 +87,20 @@ def main() -> None:
           f"split {args.split}, {count} expert episodes, overrides {args.overrides or 'none'}")
     print(f"cells of one class ({cells}): its room type named {cell_hits / max(cells, 1):.3f}; "
           f"goal room type named in {goal_hits / count:.3f} of episodes; "
-          f"p_goal AUC for cells of the goal's room type "
-          f"{auc(torch.from_numpy(np.concatenate(scores)), torch.from_numpy(np.concatenate(labels))):.3f}"
+          f"p_goal AUC for cells of the goal's room type {auc(*_joined(scores, labels)):.3f}"
           + (f"; next room's type named at {next_hits / steps:.3f} of {steps} steps"
              if policy.room_head.next_type is not None else "")
           + (f"; first turn named in {turn_hits / count:.3f} of episodes"
-             if policy.room_head.first_turn is not None else ""))
+             if policy.room_head.first_turn is not None else "")
+          + (f"; p_object AUC for cells showing the goal's object "
+             f"{auc(*_joined(object_scores, object_labels)):.3f}" if object_scores else ""))
+
+
+def _joined(scores: list[np.ndarray], labels: list[np.ndarray]) -> tuple[Any, Any]:
+    """The episodes' scores and labels as the two tensors ``auc`` takes."""
+    import torch
+
+    return torch.from_numpy(np.concatenate(scores)), torch.from_numpy(np.concatenate(labels))
 
 
 if __name__ == "__main__":
