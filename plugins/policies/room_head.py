@@ -27,8 +27,8 @@ turn").
 With ``goal_object``, words pooled by a third query describe the goal's object, and each cell's
 features, gated by them, say how much of the cell shows it (``p_object``, trained against the
 share label ``goal_object``). The room's label is the same at its doorway and at the goal, and
-without a cue of the object a third to a half of the agent's failures stopped in the goal's room
-3.0-4.3 m from the goal, 0.3-2.7 m past the doorway (docs/agents.md, "The goal's object").
+without a cue of the object more than half of the agent's stopped failures ended in the goal's
+room 3.0-4.3 m from the goal, 0.3-2.7 m past the doorway (docs/agents.md, "The goal's object").
 """
 
 from __future__ import annotations

@@ -164,8 +164,8 @@ class NavGrid:
         process that loads the scene again skips the rays and the graph (0.9 s a generated house)."""
         buffer = io.BytesIO()
         np.savez_compressed(buffer, origin=np.array(self.origin), layer_h=self.layer_h, node_id=self.node_id,
-                 indptr=self.graph.indptr, indices=self.graph.indices, data=self.graph.data,
-                 positions=self.positions, spec=np.array(json.dumps(asdict(self.spec))))
+                            indptr=self.graph.indptr, indices=self.graph.indices, data=self.graph.data,
+                            positions=self.positions, spec=np.array(json.dumps(asdict(self.spec))))
         return atomic_write_bytes(path, buffer.getvalue())
 
     @classmethod

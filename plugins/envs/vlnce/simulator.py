@@ -164,7 +164,10 @@ def _grid(spec: SceneSpec, mesh: SceneMesh) -> NavGrid:
         except (OSError, ValueError, KeyError, TypeError, EOFError, zipfile.BadZipFile) as err:
             log.warning("navigation grid %s does not load (%s); building it again", cached, err)
     grid = build()
-    grid.save(cached)
+    try:
+        grid.save(cached)
+    except OSError as err:  # a read-only cache costs the build, not the run
+        log.warning("navigation grid %s not saved (%s)", cached, err)
     return grid
 
 
