@@ -57,9 +57,10 @@ class CMAConfig:
     first_turn: bool | None = None
     # With the room head: words pooled by a query of their own describe the goal's object, and the
     # per-cell chance that the frame shows it, learnt from the training split's ``goal_object``
-    # share label, is an input of both GRUs: how near the goal is, once in its room. null: with
-    # the room head.
-    goal_object: bool | None = None
+    # share label, is an input of both GRUs: how near the goal is, once in its room. Off by
+    # default: with trainer.p=0.25 it gives the best agent measured, in 16.9 min rather than 15
+    # (docs/agents.md, "The goal's object").
+    goal_object: bool = False
     # Not VLN-CE's: the previous action's embedding tells a MOVE_FORWARD that was blocked from one
     # that walked (the env's ``blocked`` observation, a bump sensor). Without it the agent cannot
     # see a door jamb that holds it by the shoulder, and walks into it to the step limit.

@@ -66,9 +66,8 @@ class CMAPolicy(RecurrentPolicy):
                                 "(env=rooms, env.room_labels > 0); set policy.room_head=false otherwise")
             next_room = True if cfg.next_room is None else bool(cfg.next_room)
             first_turn = True if cfg.first_turn is None else bool(cfg.first_turn)
-            goal_object = True if cfg.goal_object is None else bool(cfg.goal_object)
             self.room_head = RoomHead(text_size, len(room_types), room_grid, next_room=next_room,
-                                      first_turn=first_turn, goal_object=goal_object)
+                                      first_turn=first_turn, goal_object=bool(cfg.goal_object))
             self.raw_obs = ("rgb",)
         else:
             for name in ("next_room", "first_turn", "goal_object"):

@@ -40,11 +40,11 @@ class ImitationConfig:
 class DaggerConfig:
     iterations: int = 2  # aggregation rounds (VLN-CE 10; 2 keep `vln run` near 15 CPU minutes)
     update_size: int = 400  # episodes collected per round (VLN-CE 5000)
-    # beta = p ** iteration, the probability of executing the expert's action. 0.25, not 0.5: with
-    # the goal-object head the second round's episodes, three quarters the agent's own, gave
-    # val_unseen SR 0.587 / 0.667 and nDTW 0.464 / 0.380 on seeds 0 / 1, against 0.567 / 0.440 and
-    # 0.455 / 0.356 at 0.5 (docs/agents.md, "The goal's object")
-    p: float = 0.25
+    # beta = p ** iteration, the probability of executing the expert's action. With the goal's
+    # object (policy.goal_object=true) 0.25 gives the best agent measured (val_unseen SR 0.565,
+    # nDTW 0.449 over seeds 0-3) but its longer second round takes the run to 16.9 min here
+    # (docs/agents.md, "The goal's object")
+    p: float = 0.5
     start_iteration: int = 0  # 1 when fine-tuning a teacher-forced model (VLN-CE's *_tune recipes)
     epochs: int = 3  # passes over the aggregated data per round (VLN-CE 4)
     batch_size: int = 5
