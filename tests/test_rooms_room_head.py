@@ -156,7 +156,7 @@ def test_the_goal_object_label_grows_as_the_expert_walks_up_to_it(tiny_dataset):
 def test_room_head_is_on_where_labels_are_and_asked_for_otherwise(tiny_dataset):  # noqa: F811
     head = _policy(_bench(tiny_dataset)).room_head
     assert head is not None and head.next_type is not None and head.first_turn is not None
-    assert head.object_query is None  # policy.goal_object is asked for
+    assert head.object_query is None  # off unless asked for
     assert _policy(_bench(tiny_dataset), goal_object=True).room_head.object_query is not None
     assert _policy(_bench(tiny_dataset, room_labels=0)).room_head is None
     assert _policy(_bench(tiny_dataset), room_head=False).room_head is None

@@ -58,7 +58,7 @@ class CMAConfig:
     # With the room head: words pooled by a query of their own describe the goal's object, and the
     # per-cell chance that the frame shows it, learnt from the training split's ``goal_object``
     # share label, is an input of both GRUs: how near the goal is, once in its room. Off by
-    # default: with trainer.p=0.25 it gives the best agent measured, in 16.9 min rather than 15
+    # default: with trainer.p=0.25 it gives the best agent measured, in 17.2 min rather than under 15
     # (docs/agents.md, "The goal's object").
     goal_object: bool = False
     # Not VLN-CE's: the previous action's embedding tells a MOVE_FORWARD that was blocked from one

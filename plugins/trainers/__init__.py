@@ -42,7 +42,7 @@ class DaggerConfig:
     update_size: int = 400  # episodes collected per round (VLN-CE 5000)
     # beta = p ** iteration, the probability of executing the expert's action. With the goal's
     # object (policy.goal_object=true) 0.25 gives the best agent measured (val_unseen SR 0.565,
-    # nDTW 0.449 over seeds 0-3) but its longer second round takes the run to 16.9 min here
+    # nDTW 0.449 over seeds 0-3) but its longer second round takes the run to 17.2 min here
     # (docs/agents.md, "The goal's object")
     p: float = 0.5
     start_iteration: int = 0  # 1 when fine-tuning a teacher-forced model (VLN-CE's *_tune recipes)
