@@ -94,11 +94,10 @@ class RoomHead(nn.Module):
         steps, batch = rgb.shape[:2]
         if valid is None:
             features = self.features(rgb.flatten(0, 1)).unflatten(0, (steps, batch))
-        else:
+            cell_logits = self.cell_type(features)
+        else:  # the real frames only: a product over padding too sums the gradients in another order
             real = self.features(rgb[valid])
-            features = real.new_zeros(steps, batch, *real.shape[1:])
-            features[valid] = real
-        cell_logits = self.cell_type(features)
+            features, cell_logits = _padded(real, valid), _padded(self.cell_type(real), valid)
         goal_logits = self.goal(text, text_mask)
         shown = cell_logits.softmax(-1)[..., :self.num_types]
         p_goal = (shown * goal_logits.softmax(-1)[None, :, None]).sum(-1)
@@ -138,6 +137,13 @@ class RoomHead(nn.Module):
             losses["goal_object"] = F.binary_cross_entropy_with_logits(
                 object_logits, goal_object.flatten(1).to(object_logits.dtype))
         return losses
+
+
+def _padded(real: Tensor, valid: Tensor) -> Tensor:
+    """(n, ...) rows of the (T, B) steps where ``valid`` is True -> (T, B, ...), zero elsewhere."""
+    out = real.new_zeros(*valid.shape, *real.shape[1:])
+    out[valid] = real
+    return out
 
 
 def _pool(text: Tensor, text_mask: Tensor, query: Tensor) -> Tensor:
