@@ -47,14 +47,13 @@ def patch(give: set[str]) -> None:
         out = head(self, *args)
         shares = labels["room_types"].flatten(-3, -2).float()  # (T, B, cells, K + 1)
         out["room_types"] = torch.log(shares + 1e-4)
-        out["p_goal"] = (shares[..., :self.num_types] * out["goal_type"].softmax(-1)[None, :, None]).sum(-1)
+        out["p_goal"] = self.chance(shares, out["goal_type"][None])
         return out
 
     def true_next(self: RoomHead, words: torch.Tensor, cell_logits: torch.Tensor) -> dict[str, torch.Tensor]:
         out = head_next(self, words, cell_logits)
         logits = F.one_hot(labels["next_type"].long(), self.num_types).float() * 20.0 - 10.0
-        shown = cell_logits.softmax(-1)[..., :self.num_types]
-        return {**out, "next_type": logits, "p_next": (shown * logits.softmax(-1).unsqueeze(-2)).sum(-1)}
+        return {**out, "next_type": logits, "p_next": self.chance(cell_logits.softmax(-1), logits)}
 
     RoomsBenchmark.make_env = labelled_env
     CMAPolicy._forward = keep_labels

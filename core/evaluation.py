@@ -44,7 +44,7 @@ def evaluate(policy: Any, benchmark: Any, split: str, *, num_envs: int = 1, asyn
     on a bar of its own (``evaluate_splits``' workers).
     """
     episodes = list(benchmark.episodes(split))
-    total = _count(benchmark, split, max_episodes)
+    total = _count(len(episodes), max_episodes)
     if total < 1:
         raise UserError(f"split '{split}' of {benchmark.name} has no episodes to evaluate")
     num_envs = max(1, min(int(num_envs), total))
@@ -90,9 +90,8 @@ def evaluate(policy: Any, benchmark: Any, split: str, *, num_envs: int = 1, asyn
     return summarize(r["metrics"] for r in done), done
 
 
-def _count(benchmark: Any, split: str, max_episodes: int | None) -> int:
-    """How many episodes of the split an evaluation plays."""
-    available = len(benchmark.episodes(split))
+def _count(available: int, max_episodes: int | None) -> int:
+    """How many of a split's ``available`` episodes an evaluation plays."""
     return available if max_episodes is None else min(int(max_episodes), available)
 
 
@@ -124,7 +123,7 @@ def evaluate_splits(policy: Any, benchmark: Any, splits: Sequence[str], *, proce
     for worker in workers:
         tasks.put(None)
         worker.start()
-    total = sum(_count(benchmark, s, kwargs.get("max_episodes")) for s in splits)
+    total = sum(_count(len(benchmark.episodes(s)), kwargs.get("max_episodes")) for s in splits)
     results: dict[int, tuple[dict[str, float], list[dict[str, Any]]]] = {}
     try:
         with progress(total, f"eval {' + '.join(splits)}") as bar:

@@ -97,10 +97,10 @@ class RoomHead(nn.Module):
             cell_logits = self.cell_type(features)
         else:  # the real frames only: a product over padding too sums the gradients in another order
             real = self.features(rgb[valid])
-            features, cell_logits = _padded(real, valid), _padded(self.cell_type(real), valid)
+            cell_logits = _padded(self.cell_type(real), valid)
+            features = _padded(real, valid) if self.object_query is not None else None
         goal_logits = self.goal(text, text_mask)
-        shown = cell_logits.softmax(-1)[..., :self.num_types]
-        p_goal = (shown * goal_logits.softmax(-1)[None, :, None]).sum(-1)
+        p_goal = self.chance(cell_logits.softmax(-1), goal_logits[None])
         out = {"room_types": cell_logits, "goal_type": goal_logits, "p_goal": p_goal}
         if self.first_turn is not None:
             out["first_turn"] = self.first(text, text_mask)
@@ -113,8 +113,13 @@ class RoomHead(nn.Module):
         """(T, B, D) attended words and (T, B, cells, K + 1) cell logits -> ``next_type`` (T, B, K)
         logits and ``p_next`` (T, B, cells)."""
         next_logits = self.next_type(attended_text)
-        shown = cell_logits.softmax(-1)[..., :self.num_types]
-        return {"next_type": next_logits, "p_next": (shown * next_logits.softmax(-1).unsqueeze(-2)).sum(-1)}
+        return {"next_type": next_logits, "p_next": self.chance(cell_logits.softmax(-1), next_logits)}
+
+    @staticmethod
+    def chance(cell_types: Tensor, type_logits: Tensor) -> Tensor:
+        """(..., cells, K + 1) per-cell room-type probabilities and (..., K) logits of one room's
+        type -> (..., cells): the chance that each cell shows a room of that type."""
+        return (cell_types[..., :type_logits.shape[-1]] * type_logits.softmax(-1).unsqueeze(-2)).sum(-1)
 
     @staticmethod
     def losses(cell_logits: Tensor, goal_logits: Tensor, room_types: Tensor, goal_type: Tensor,

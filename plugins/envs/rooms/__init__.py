@@ -102,12 +102,12 @@ def generate(cfg: Any, out_dir: str | Path, progress: bool = True, grid_cache: s
 def make_benchmark(cfg: Any, *, seed: int = 0, data_dir: Path | None = None, cache_dir: Path | None = None,
                    **_: Any) -> Any:
     """Factory of ``env=rooms``: generate the dataset if needed, then a ``RoomsBenchmark`` over it."""
-    from vln.plugins.envs.vlnce.config import SimSettings
+    from vln.plugins.envs.vlnce.config import SimSettings, grid_folder
 
     from .benchmark import RoomsBenchmark
 
     del seed  # the dataset has its own seed (cfg.seed); the run seed drives the episode order
-    grids = str(Path(cache_dir) / "grids") if cfg.grid_cache and cache_dir else ""
+    grids = grid_folder(bool(cfg.grid_cache), cache_dir)
     root = generate(cfg, Path(cfg.data_dir or data_dir or "data").expanduser(), grid_cache=grids)
     size = (int(cfg.resolution), int(cfg.resolution))
     settings = SimSettings.from_preset(

@@ -4,7 +4,7 @@ The training split's environments carry them so that a policy can learn to see r
 CMA policy's ``room_head``), which is what the instructions' last words name: "... stop by the
 red lamp in the kitchen". Evaluation splits never carry them. They are what a semantic camera
 gives: the box renderer says which box each pixel shows, and every box of a generated house
-belongs to one room. Four keys are added:
+belongs to one room. Five keys are added:
 
 - ``room_types`` (grid, grid, len(ROOM_TYPES) + 1): per cell of a grid over the frame, the share
   of its pixels showing each room type, the last class for the ceiling and what shows no box;
@@ -52,6 +52,7 @@ class RoomLabels(gymnasium.ObservationWrapper):
         # each pixel's cell, row-major: the label's shares are a bincount over (cell, class)
         rows, columns = np.arange(height)[:, None] // (height // grid), np.arange(width) // (width // grid)
         self._cell = rows * grid + columns
+        self._cell_pixels = float(height // grid * (width // grid))
         self.observation_space = spaces.Dict({
             **env.observation_space.spaces,
             "room_types": spaces.Box(0.0, 1.0, (grid, grid, NUM_CLASSES), np.float32),
@@ -84,7 +85,7 @@ class RoomLabels(gymnasium.ObservationWrapper):
         pixel_type = room_type[np.where(ids >= 0, box_room[np.maximum(ids, 0)], -1)]
         g = self.grid
         counts = np.bincount((self._cell * NUM_CLASSES + pixel_type).ravel(), minlength=g * g * NUM_CLASSES)
-        shares = (counts.reshape(g, g, NUM_CLASSES) / float(pixel_type.size // (g * g))).astype(np.float32)
+        shares = (counts.reshape(g, g, NUM_CLASSES) / self._cell_pixels).astype(np.float32)
         episode, goal = self.env.unwrapped.episode, self.env.unwrapped.goal
         if self._episode is None or self._episode[0] is not episode:
             self._episode = (episode, int(house.room_at(goal)[0]),
@@ -94,7 +95,7 @@ class RoomLabels(gymnasium.ObservationWrapper):
         _, goal_room, turn, target = self._episode
         on_target = (box_object[ids] == target).ravel()
         object_share = np.bincount(self._cell.ravel(), weights=on_target, minlength=g * g)
-        object_share = (object_share.reshape(g, g) / float(pixel_type.size // (g * g))).astype(np.float32)
+        object_share = (object_share.reshape(g, g) / self._cell_pixels).astype(np.float32)
         rooms = house.room_at(np.vstack([sim.state.position, sim.grid.route(sim.state.position, goal)]))
         ahead = rooms[(rooms != rooms[0]) & (rooms >= 0)]
         next_room = int(ahead[0]) if len(ahead) else goal_room

@@ -114,6 +114,12 @@ class VLNCEConfig:
     grid_cache: bool = True
 
 
+def grid_folder(enabled: bool, cache_dir: Path | None) -> str:
+    """Where the scenes' navigation grids are kept (``SimSettings.grid_cache``): ``grids/`` of the
+    run's cache folder, or "" (built at every load) when off or without one."""
+    return str(Path(cache_dir) / "grids") if enabled and cache_dir else ""
+
+
 def settings_from_config(cfg: Any, cache_dir: Path | None = None) -> SimSettings:
     """Resolve a ``VLNCEConfig`` (dataclass or DictConfig) against its preset; grids are cached
     under ``cache_dir`` where it is given."""
@@ -141,5 +147,5 @@ def settings_from_config(cfg: Any, cache_dir: Path | None = None) -> SimSettings
         forward_step=get("forward_step"), turn_angle=get("turn_angle"), tilt_angle=get("tilt_angle"),
         allow_sliding=get("allow_sliding"), max_steps=get("max_steps"), up_axis=get("up_axis"),
         expert_goal_radius=get("expert_goal_radius"), use_box_renderer=get("use_box_renderer"),
-        grid_cache=str(Path(cache_dir) / "grids") if get("grid_cache") and cache_dir else None,
+        grid_cache=grid_folder(bool(get("grid_cache")), cache_dir),
     )

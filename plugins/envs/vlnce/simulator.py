@@ -10,6 +10,7 @@ the obstacle. Either way a step never ends off the navigable area.
 
 from __future__ import annotations
 
+import functools
 import hashlib
 import logging
 import math
@@ -30,8 +31,6 @@ ACTION_NAMES = ("STOP", "MOVE_FORWARD", "TURN_LEFT", "TURN_RIGHT", "LOOK_UP", "L
 _EPS = 1e-6
 _MIN_PROGRESS = 0.02  # metres of geodesic progress that make a colliding forward step worth taking
 log = logging.getLogger(__name__)
-# the modules that build a grid from a scene file
-_GRID_CODE = tuple(Path(__file__).with_name(name) for name in ("navgrid.py", "raycast.py", "mesh.py"))
 
 
 def heading_from_quaternion(q: np.ndarray | list[float]) -> float:
@@ -143,6 +142,13 @@ def _load_scene(spec: SceneSpec) -> Scene:
     return Scene(mesh, grid, Renderer(mesh, boxes, caster), spec)
 
 
+@functools.cache
+def _grid_code_digest() -> bytes:
+    """The modules that build a grid from a scene file, hashed once per process."""
+    return hashlib.sha256(b"".join(Path(__file__).with_name(name).read_bytes()
+                                   for name in ("navgrid.py", "raycast.py", "mesh.py"))).digest()
+
+
 def _grid(spec: SceneSpec, mesh: SceneMesh) -> NavGrid:
     """The scene's grid, from ``spec.grid_cache`` where it was saved before (a file that does not
     load is built and written again)."""
@@ -153,8 +159,7 @@ def _grid(spec: SceneSpec, mesh: SceneMesh) -> NavGrid:
     if not spec.grid_cache:
         return build()
     key = hashlib.sha256(Path(spec.path).read_bytes())
-    for code in _GRID_CODE:  # a grid built by other code is another grid
-        key.update(code.read_bytes())
+    key.update(_grid_code_digest())  # a grid built by other code is another grid
     settings = (spec.up_axis, spec.cell_size, spec.agent_radius, spec.agent_height, spec.max_climb)
     key.update(repr(settings).encode())
     cached = Path(spec.grid_cache).expanduser() / f"{Path(spec.path).stem}-{key.hexdigest()[:16]}.npz"
