@@ -117,9 +117,12 @@ def evaluate_splits(policy: Any, benchmark: Any, splits: Sequence[str], *, proce
     tasks, reports = context.Queue(), context.Queue()
     for task in enumerate(splits):
         tasks.put(task)
+    n_workers = min(int(processes), len(splits))
+    # The run's torch threads shared out: a worker that kept them all would spin against the others.
+    threads = max(1, torch.get_num_threads() // n_workers)
     # Forked before the bar starts its refresh thread, so no worker inherits a lock that thread held.
-    workers = [context.Process(target=_worker, args=(tasks, reports, policy, benchmark, seed, kwargs))
-               for _ in range(min(int(processes), len(splits)))]
+    workers = [context.Process(target=_worker, args=(tasks, reports, policy, benchmark, seed, threads, kwargs))
+               for _ in range(n_workers)]
     for worker in workers:
         tasks.put(None)
         worker.start()
@@ -168,9 +171,11 @@ class _ReportBar:
         self.done = 0
 
 
-def _worker(tasks: Any, reports: Any, policy: Any, benchmark: Any, seed: int, kwargs: dict[str, Any]) -> None:
+def _worker(tasks: Any, reports: Any, policy: Any, benchmark: Any, seed: int, threads: int,
+            kwargs: dict[str, Any]) -> None:
     """Evaluate the (index, split) tasks until a None. Errors go to the parent as text: a worker's
     exception object (a UserError with its context) need not pickle."""
+    torch.set_num_threads(threads)
     for index, split in iter(tasks.get, None):
         try:
             seed_everything(seed)
