@@ -121,8 +121,8 @@ def evaluate_splits(policy: Any, benchmark: Any, splits: Sequence[str], *, proce
     # The run's torch threads shared out: a worker that kept them all would spin against the others.
     threads = max(1, torch.get_num_threads() // n_workers)
     # Forked before the bar starts its refresh thread, so no worker inherits a lock that thread held.
-    workers = [context.Process(target=_worker, args=(tasks, reports, policy, benchmark, seed, threads, kwargs))
-               for _ in range(n_workers)]
+    args = (tasks, reports, policy, benchmark, seed, threads, kwargs)
+    workers = [context.Process(target=_worker, args=args) for _ in range(n_workers)]
     for worker in workers:
         tasks.put(None)
         worker.start()

@@ -134,6 +134,39 @@ def ndtw(query: np.ndarray | Iterable, reference: np.ndarray | Iterable,
     return math.exp(-dtw(query, r) / (len(r) * success_distance))
 
 
+class NDTWTracker:
+    """nDTW of a path as it grows, for a reward at every step (Ilharco et al. 2019's nDTW reward,
+    r_t = nDTW_t - nDTW_(t-1)). Each new position adds one row of the DTW table, O(|R|), where
+    ``ndtw`` of the whole path again would cost O(|Q| |R|) a step; repeats are merged as in
+    ``episode_metrics``. Every cell gets the operations of ``dtw``'s, so ``value`` equals
+    ``ndtw(merge_repeats(path), reference)`` exactly."""
+
+    def __init__(self, reference: np.ndarray | Iterable, success_distance: float = SUCCESS_DISTANCE) -> None:
+        self.reference = _points(reference, "reference")
+        self.scale = len(self.reference) * success_distance
+        self.row: np.ndarray | None = None
+        self.last: np.ndarray | None = None
+        self.value = 0.0
+
+    def add(self, position: np.ndarray | Iterable) -> float:
+        point = _points([position], "position")
+        if self.last is not None and np.array_equal(point, self.last):
+            return self.value
+        cost = pairwise_distances(point, self.reference)[0]
+        if self.row is None:
+            row = np.cumsum(cost)
+        else:
+            best = np.minimum(self.row, np.concatenate(([np.inf], self.row[:-1])))
+            row = np.empty_like(cost)
+            left = np.inf
+            for j, c in enumerate(cost.tolist()):
+                left = c + min(float(best[j]), left)
+                row[j] = left
+        self.row, self.last = row, point
+        self.value = math.exp(-float(row[-1]) / self.scale)
+        return self.value
+
+
 def spl(success: float, shortest_path_length: float, agent_path_length: float) -> float:
     """habitat's SPL; a zero-length episode that succeeds standing still scores 1, not 0/0."""
     denominator = max(shortest_path_length, agent_path_length)

@@ -48,7 +48,9 @@ class Rollout:
 
     ``not_done`` is False only at t = 0 of each episode (padding is True so a recurrent pass over the
     batch is one segment); ``valid`` is False on padding. ``extras`` holds per-step values from the
-    infos (``geodesic_distance`` (T, B) float, metres to the goal at obs_t).
+    infos (``geodesic_distance`` (T, B) float, metres to the goal at obs_t) and ``own``, 1 where the
+    executed action was the policy's own sample (not the expert's, nor a detour's, nor argmax):
+    what a policy-gradient term may reinforce.
     """
 
     obs: dict[str, torch.Tensor]
@@ -351,6 +353,7 @@ class _Episode:
         self.actions: list[int] = []
         self.experts: list[int] = []
         self.rewards: list[float] = []
+        self.own: list[bool] = []
         self.step_values: dict[str, list[float]] = {k: [] for k in STEP_INFO_KEYS}
         self.step_infos: list[dict[str, Any]] = []
         self.info = info  # the info that came with the observation about to be acted on
@@ -361,13 +364,14 @@ class _Episode:
         value = self.info.get(EXPERT_KEY)
         return MISSING_EXPERT if value is None else int(value)
 
-    def record(self, obs: dict[str, np.ndarray], i: int, action: int, reward: float) -> None:
+    def record(self, obs: dict[str, np.ndarray], i: int, action: int, reward: float, own: bool) -> None:
         if self.keep_obs:
             for k, v in obs.items():
                 self.obs.setdefault(k, []).append(np.array(v[i], copy=True))
         self.actions.append(action)
         self.experts.append(self.expert)
         self.rewards.append(reward)
+        self.own.append(own)
         for k in STEP_INFO_KEYS:
             value = self.info.get(k)
             self.step_values[k].append(float("nan") if value is None else float(value))
@@ -385,6 +389,7 @@ class _Episode:
         for k, values in self.step_values.items():
             if not all(np.isnan(values)):
                 extras[k] = torch.tensor(values, dtype=torch.float32)[:, None]
+        extras["own"] = torch.tensor(self.own, dtype=torch.float32)[:, None]
         return Rollout(
             obs={k: torch.from_numpy(np.stack(v))[:, None] for k, v in self.obs.items()},
             instructions=[self.instruction],
@@ -481,6 +486,7 @@ def run_episodes(policy: Any, envs: gymnasium.vector.VectorEnv, quotas: Sequence
         if teacher:
             actions = experts.clamp(min=0)  # sub-envs with no episode: any action, dropped
             use_expert = acting
+            own = [False] * N
         else:
             # Sub-environments with no episode reuse some instruction: their outputs are discarded.
             filler = next(r for r in rows if r is not None)
@@ -504,6 +510,7 @@ def run_episodes(policy: Any, envs: gymnasium.vector.VectorEnv, quotas: Sequence
             if beta > 0.0:
                 use_expert = torch.rand(N, generator=generator).to(device) < beta
                 actions = torch.where(use_expert & (experts >= 0), experts, actions)
+            own = [False] * N if deterministic else (~(use_expert & (experts >= 0))).tolist()
         if detour > 0.0:
             starts = (torch.rand(N, generator=generator) < detour).tolist()
             picks = torch.randint(len(detours), (N,), generator=generator).tolist()
@@ -516,6 +523,7 @@ def run_episodes(policy: Any, envs: gymnasium.vector.VectorEnv, quotas: Sequence
                     scripts[i] = list(detours[picks[i]])
                 if scripts[i]:
                     actions[i] = scripts[i].pop(0)
+                    own[i] = False
         if bool((use_expert & acting & (experts == MISSING_EXPERT)).any()):
             raise UserError("beta > 0 needs the environment's info['expert_action'] at every step")
         actions_np = actions.cpu().numpy()
@@ -534,7 +542,7 @@ def run_episodes(policy: Any, envs: gymnasium.vector.VectorEnv, quotas: Sequence
                 continue
             if ep is None:
                 continue
-            ep.record(recorded, i, int(actions_np[i]), float(rewards[i]))
+            ep.record(recorded, i, int(actions_np[i]), float(rewards[i]), bool(own[i]))
             if not done[i]:
                 ep.info = infos[i]
                 continuing[i] = True

@@ -66,6 +66,11 @@ class DaggerConfig:
     detour_steps: int = 6
     # as imitation's, on the first round's episodes; its loss levels off by ~500 updates
     room_head_pretrain: int = 500
+    # Not VLN-CE's: the weight of a policy-gradient term on the steps where the policy's own sampled
+    # action was executed, the env's reward to the episode's end against the batch's mean (mixed
+    # imitation and RL, as RCM, Wang et al. 2019); with env.reward=ndtw it trains what nDTW scores.
+    # 0: imitation only
+    rl_weight: float = 0.0
 
 
 def _il_trainer(module: str) -> Callable[..., Any]:

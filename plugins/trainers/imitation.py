@@ -74,6 +74,20 @@ def inflection_weights(expert_actions: torch.Tensor, valid: torch.Tensor, coef: 
     return weights * (valid & (expert_actions != MISSING_EXPERT)).float()
 
 
+def policy_gradient_loss(logits: torch.Tensor, actions: torch.Tensor, rewards: torch.Tensor,
+                         valid: torch.Tensor, own: torch.Tensor) -> torch.Tensor:
+    """REINFORCE on the (T, B) steps ``own`` marks, each action's return to the episode's end
+    (whoever acted later) standardised over those steps: the batch's mean is the baseline, and the
+    scale stays that of the imitation loss whatever the reward's units."""
+    own = own & valid
+    if int(own.sum()) < 2:
+        return logits.sum() * 0.0
+    returns = (rewards * valid).flip(0).cumsum(0).flip(0)[own]
+    advantage = (returns - returns.mean()) / (returns.std() + 1e-8)
+    taken = F.log_softmax(logits.float(), -1).gather(-1, actions.unsqueeze(-1)).squeeze(-1)[own]
+    return -(advantage * taken).mean()
+
+
 def imitation_loss(logits: torch.Tensor, expert_actions: torch.Tensor, weights: torch.Tensor) -> torch.Tensor:
     """Per-episode weighted mean cross-entropy, averaged over episodes (VLN-CE's reduction)."""
     steps, batch = expert_actions.shape
@@ -360,6 +374,12 @@ class Learner:
         for name, loss in policy.supervised_losses(out.extras, batch.obs, batch.valid).items():
             total = total + loss
             logs[f"loss/{name}"] = float(loss.detach())
+        rl_weight = float(self.cfg.get("rl_weight", 0.0))
+        if rl_weight > 0 and "own" in batch.extras:
+            pg = policy_gradient_loss(out.logits, batch.actions, batch.rewards, batch.valid,
+                                      batch.extras["own"] > 0)
+            total = total + rl_weight * pg
+            logs["loss/policy_gradient"] = float(pg.detach())
         if not bool(torch.isfinite(total)):
             latest = self.ctx.checkpoints.latest()
             where = f"iteration {self.position['iteration']}, epoch {self.position['epoch']}"

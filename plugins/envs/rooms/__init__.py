@@ -78,6 +78,7 @@ class RoomsConfig:
     # keep each house's built navigation grid in the run's cache_dir (grids/), so that a process
     # loading it again reads it (0.1 s) instead of building it from the mesh (1.5 s)
     grid_cache: bool = True
+    reward: str = "distance"  # what RL trainers and trainer.rl_weight learn from (SimSettings)
     # grid of room-type labels on the training split's frames (``labels.RoomLabels``), what the
     # CMA policy's room head learns from; 0: none
     room_labels: int = 4
@@ -131,6 +132,7 @@ def make_benchmark(cfg: Any, *, seed: int = 0, data_dir: Path | None = None, cac
         use_box_renderer=True,
         scene_cache=int(cfg.scene_cache),
         grid_cache=grids,
+        reward=str(cfg.reward),
     )
     return RoomsBenchmark(
         root, settings=settings, train_split=cfg.train_split, eval_splits=tuple(cfg.eval_splits),

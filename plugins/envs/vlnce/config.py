@@ -46,6 +46,9 @@ class SimSettings:
     use_box_renderer: bool = True
     scene_cache: int = 32  # scenes kept loaded per process
     grid_cache: str = ""  # a folder for the scenes' built navigation grids ("": build at every load)
+    # the reward of RL trainers: "distance", habitat's (the geodesic distance gained, slack_reward a
+    # step, success_reward on a successful STOP), or "ndtw", the nDTW gained (Ilharco et al. 2019)
+    reward: str = "distance"
     success_reward: float = 2.5
     slack_reward: float = -0.01
 
@@ -112,6 +115,7 @@ class VLNCEConfig:
     # keep each scene's built navigation grid in the run's cache_dir (grids/): a Matterport3D
     # house takes seconds to build each time a process loads it
     grid_cache: bool = True
+    reward: str = "distance"  # what RL trainers and trainer.rl_weight learn from (SimSettings)
 
 
 def grid_folder(enabled: bool, cache_dir: Path | None) -> str:
@@ -147,5 +151,5 @@ def settings_from_config(cfg: Any, cache_dir: Path | None = None) -> SimSettings
         forward_step=get("forward_step"), turn_angle=get("turn_angle"), tilt_angle=get("tilt_angle"),
         allow_sliding=get("allow_sliding"), max_steps=get("max_steps"), up_axis=get("up_axis"),
         expert_goal_radius=get("expert_goal_radius"), use_box_renderer=get("use_box_renderer"),
-        grid_cache=grid_folder(bool(get("grid_cache")), cache_dir),
+        grid_cache=grid_folder(bool(get("grid_cache")), cache_dir), reward=get("reward"),
     )

@@ -11,9 +11,12 @@ False`` (what evaluation sets, ``envs.set_attr("compute_expert", False)``, for a
 not read the expert) leaves ``expert_action`` out: the follower's path search is a third of an
 evaluation step.
 
-Reward (for RL trainers; VLN-CE's imitation learners ignore it): the reduction of the geodesic
-distance to the goal each step, plus ``slack_reward`` per step and ``success_reward`` on a
-successful STOP (habitat's navigation reward).
+Reward (for RL trainers and ``trainer.rl_weight``; VLN-CE's imitation learners ignore it), by
+``SimSettings.reward``: ``distance``, the reduction of the geodesic distance to the goal each step,
+plus ``slack_reward`` per step and ``success_reward`` on a successful STOP (habitat's navigation
+reward); ``ndtw``, the step's gain in the nDTW of the path so far (Ilharco et al. 2019), which sums
+over an episode to its nDTW less that of standing at the start: a path that wanders off the
+reference loses what it had.
 
 Vector envs: under ``AsyncVectorEnv`` pass ``shared_memory=False``. gymnasium 1.4 reads ``Text``
 observations out of shared memory once, when the vector env is built, so every later
@@ -60,6 +63,7 @@ ENV_ID = "vln/VLNCE-v0"
 # Geodesic distance reported to the metrics for an agent cut off from the goal (inf would poison
 # the split means); far beyond the success distance and any house.
 UNREACHABLE_DISTANCE = 1000.0
+REWARDS = ("distance", "ndtw")
 log = logging.getLogger(__name__)
 
 
@@ -89,6 +93,8 @@ class VLNCEEnv(gymnasium.Env):
         if not 0 <= rank < world:
             raise UserError(f"env rank {rank} out of range for world size {world}")
         self.settings = s = settings or SimSettings()
+        if s.reward not in REWARDS:
+            raise UserError(f"unknown env.reward {s.reward!r}; available: {', '.join(REWARDS)}")
         self.episodes = list(episodes)
         self.shard = list(range(rank, len(self.episodes), world))
         if not self.shard:
@@ -170,6 +176,11 @@ class VLNCEEnv(gymnasium.Env):
                 raise UserError(f"every episode of this env's shard is invalid (first: {self.skipped[0][1]})")
         self.steps = 0
         self.called_stop = False
+        self.ndtw: metrics.NDTWTracker | None = None
+        if self.settings.reward == "ndtw":
+            reference = self.episode.gt_locations or self.episode.reference_path
+            self.ndtw = metrics.NDTWTracker(reference, self.settings.success_distance)
+            self.ndtw.add(self.sim.state.position)
         geo = self._geodesic()
         self.geodesics = [geo]
         return self._obs(), self._info(geo)
@@ -198,10 +209,14 @@ class VLNCEEnv(gymnasium.Env):
         self.geodesics.append(geo)
         terminated = self.called_stop
         truncated = not terminated and self.steps >= s.max_steps
-        progress = prev - geo if math.isfinite(prev) and math.isfinite(geo) else 0.0
-        reward = progress + s.slack_reward
-        if terminated and geo < s.success_distance:
-            reward += s.success_reward
+        if self.ndtw is not None:
+            before = self.ndtw.value
+            reward = self.ndtw.add(self.sim.state.position) - before
+        else:
+            progress = prev - geo if math.isfinite(prev) and math.isfinite(geo) else 0.0
+            reward = progress + s.slack_reward
+            if terminated and geo < s.success_distance:
+                reward += s.success_reward
         info = self._info(geo)
         info["collided"] = collided
         if terminated or truncated:
