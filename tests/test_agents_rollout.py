@@ -79,6 +79,29 @@ def test_detours_are_executed_recorded_and_labelled_by_the_expert():
     assert all(ep.actions.tolist() == ep.expert_actions.tolist() for ep in _episodes(benchmark, 6))
 
 
+def test_episodes_mark_the_steps_the_policy_s_own_sample_was_executed():
+    """``extras["own"]``, what a policy-gradient term reinforces: never the expert's or a detour's
+    action, nor a greedy one; every sampled step where neither overrode it."""
+    benchmark = TinyNav(max_steps=12)
+    policy = build_policy("seq2seq").eval()
+
+    def own(**kw):
+        envs = make_vector_env(benchmark, "train", 2, asynchronous=False)
+        try:
+            r = Rollout.cat([ep for *_, ep in run_episodes(policy, envs, spread(6, 2), seed=0,
+                                                           generator=torch.Generator().manual_seed(0), **kw)])
+        finally:
+            envs.close()
+        return r.extras["own"][r.valid], r.actions[r.valid], r.expert_actions[r.valid]
+
+    assert not own(beta=1.0)[0].any() and not own(deterministic=True)[0].any()
+    assert own(beta=0.0)[0].all()
+    mixed, actions, experts = own(beta=0.5)
+    assert 0 < mixed.mean() < 1 and torch.equal(actions[mixed == 0], experts[mixed == 0])
+    detoured, actions, _ = own(beta=0.0, detour=1.0, detours=[[3, 3]])
+    assert 0 < detoured.mean() < 1 and (actions[detoured == 0] == 3).all()
+
+
 @pytest.mark.parametrize("mode", [AutoresetMode.SAME_STEP, AutoresetMode.DISABLED])
 def test_every_autoreset_mode_gives_the_same_rollout(mode):
     """A greedy policy's episodes do not depend on how the vector env resets its sub-envs."""

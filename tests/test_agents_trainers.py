@@ -20,6 +20,7 @@ from vln.plugins.trainers.imitation import (
     imitation_loss,
     inflection_weights,
     load_round,
+    policy_gradient_loss,
 )
 
 single_thread = pytest.fixture(autouse=True)(one_thread)
@@ -109,6 +110,41 @@ def test_dagger_aggregates_rounds_with_decaying_beta(tmp_path):
     assert all(torch.equal(e.actions, e.expert_actions) for e in rounds[0])
     assert any(not torch.equal(e.actions, e.expert_actions) for e in rounds[2])
     assert len(logger.series("loss/task")) == 2 * (2 + 4 + 6)
+
+
+def test_the_policy_gradient_term_favours_the_own_actions_that_paid_more():
+    """Two actions taken equally often, one paid 1 and one 0: a step on the term raises the first's
+    probability. Steps the policy did not choose (``own`` False) and padding carry no gradient."""
+    logits = torch.zeros(3, 4, 4, requires_grad=True)
+    actions = torch.tensor([[0, 1, 0, 1]] * 3)
+    rewards = torch.tensor([[0.0] * 4, [0.0] * 4, [1.0, 0.0, 1.0, 0.0]])
+    valid = torch.ones(3, 4, dtype=torch.bool)
+    own = torch.tensor([[True] * 4, [True] * 4, [False] * 4])
+    policy_gradient_loss(logits, actions, rewards, valid, own).backward()
+    grad = logits.grad
+    assert (grad[:2, [0, 2], 0] < 0).all() and (grad[:2, [1, 3], 1] > 0).all()  # descent: up and down
+    assert not grad[2].any()
+    padded = policy_gradient_loss(logits, actions, rewards, valid & False, own)
+    assert float(padded) == 0.0 and padded.requires_grad
+
+
+def test_dagger_adds_the_policy_gradient_on_its_own_rounds_only(tmp_path):
+    """``trainer.rl_weight``: round 0 (the expert's) has no own steps, so no term; round 1's
+    updates carry it where their batch holds some of its episodes, and train other weights than
+    imitation alone."""
+    weights = {}
+    for rl in (0.0, 1.0):
+        logger = ListLogger()
+        policy = build_policy("seq2seq")
+        _dagger(rl_weight=rl).fit(make_ctx(tmp_path / str(rl), policy, TinyNav(train=32), logger=logger))
+        pg = [m.get("loss/policy_gradient") for _, m in logger.records if "loss/task" in m]
+        assert len(pg) == 2 * (2 + 4)
+        if rl:
+            assert pg[:4] == [None] * 4 and any(v is not None and v != 0 for v in pg[4:])
+        else:
+            assert pg == [None] * len(pg)
+        weights[rl] = torch.cat([p.detach().flatten() for p in policy.parameters()])
+    assert not torch.equal(weights[0.0], weights[1.0])
 
 
 class Killed(Exception):

@@ -116,6 +116,18 @@ def test_vectorised_dtw_equals_plain_dp_on_long_random_walks() -> None:
     assert metrics.dtw(query, reference) == plain_dtw(query.tolist(), reference.tolist())
 
 
+@settings(max_examples=100, deadline=None)
+@given(paths, paths)
+def test_the_growing_path_tracker_gives_ndtw_of_every_prefix_exactly(query: np.ndarray,
+                                                                     reference: np.ndarray) -> None:
+    """The per-step nDTW reward telescopes to the episode's nDTW only if each step's value is the
+    metric's own, repeats merged as in ``episode_metrics``."""
+    path = np.repeat(query, 2, axis=0)  # every position twice: turns in place
+    tracker = metrics.NDTWTracker(reference)
+    for i in range(len(path)):
+        assert tracker.add(path[i]) == metrics.ndtw(metrics.merge_repeats(path[: i + 1]), reference)
+
+
 # ---------------------------------------------------------------- episode metrics by hand
 
 REFERENCE = [[0.0, 0.0, 0.0], [1.0, 0.0, 0.0], [1.0, 0.0, 1.0], [1.0, 0.0, 2.0]]

@@ -2,12 +2,15 @@
 
 from __future__ import annotations
 
+import math
+
 import gymnasium
 import numpy as np
 import pytest
 from gymnasium.utils.env_checker import check_env
 from sim_helpers import simple_room_dataset
 
+from vln.errors import UserError
 from vln.evaluation import evaluate
 from vln.plugins.envs.vlnce import VLNCEConfig, make_benchmark, register_envs
 from vln.plugins.envs.vlnce.benchmark import VLNCEBenchmark
@@ -111,6 +114,31 @@ def test_evaluation_skips_the_expert_where_the_policy_does_not_read_it(bench):
     made.clear()
     evaluate(RandomPolicy(4, 0, [], seed=0), watched, "val_seen", num_envs=2, async_envs=False)
     assert made and not any(env.compute_expert for env in made)
+
+
+def test_the_ndtw_reward_sums_to_the_episode_s_ndtw_gained(bench):
+    """``env.reward=ndtw``: each step pays what it added to the path's nDTW, so an episode pays its
+    nDTW less that of standing at the start; the expert's steps pay, walking back from the goal
+    costs."""
+    settings = SimSettings.from_preset("r2r", rgb_size=(8, 8), depth_size=(8, 8), reward="ndtw")
+    env = VLNCEEnv(bench.episodes("val_seen"), settings)
+    for walk_back in (False, True):
+        _, info = env.reset(seed=0)
+        start = env.ndtw.value
+        expert, back = [], []
+        while info["expert_action"] != 0:
+            _, reward, *_, info = env.step(info["expert_action"])
+            expert.append(reward)
+        for action in [2] * 12 + [1] * 10 if walk_back else []:
+            _, reward, *_, info = env.step(action)
+            back.append(reward)
+        *_, terminated, _, info = env.step(0)
+        assert terminated
+        assert math.isclose(sum(expert + back), info["metrics"]["ndtw"] - start, abs_tol=1e-9)
+        assert sum(expert) > 0.3
+        assert not back or (min(back) < 0 and sum(back) < -0.05)
+    with pytest.raises(UserError, match="unknown env.reward 'spl'; available: distance, ndtw"):
+        VLNCEEnv(bench.episodes("val_seen"), SimSettings.from_preset("r2r", reward="spl"))
 
 
 def test_truncation_at_max_steps(bench):

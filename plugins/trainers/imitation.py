@@ -375,9 +375,9 @@ class Learner:
             total = total + loss
             logs[f"loss/{name}"] = float(loss.detach())
         rl_weight = float(self.cfg.get("rl_weight", 0.0))
-        if rl_weight > 0 and "own" in batch.extras:
-            pg = policy_gradient_loss(out.logits, batch.actions, batch.rewards, batch.valid,
-                                      batch.extras["own"] > 0)
+        own = batch.extras["own"] > 0 if "own" in batch.extras else None
+        if rl_weight > 0 and own is not None and bool(own.any()):
+            pg = policy_gradient_loss(out.logits, batch.actions, batch.rewards, batch.valid, own)
             total = total + rl_weight * pg
             logs["loss/policy_gradient"] = float(pg.detach())
         if not bool(torch.isfinite(total)):
