@@ -1,6 +1,10 @@
 """Exact vectorised nDTW (vln.metrics) vs a straightforward Python DP vs fastdtw (what VLN-CE uses).
 
-Run: python benchmarks/ndtw.py [--sizes 100 250 500 1000] [--seed 0]
+Run: python benchmarks/ndtw.py [--sizes 100 250 500 1000] [--seed 0] [--episode 500 32]
+
+Then the per-step nDTW reward (``env.reward=ndtw``) over one episode of ``--episode`` steps against
+a reference of that many points: ``NDTWTracker`` (one DTW row a step) against ``ndtw`` of the whole
+path so far at every step, which must give the same value at every step.
 
 Both paths of each pair are random walks with 0.25 m steps (VLN-CE's forward step), so the cost
 matrix looks like a real episode's. Each timing is the best of a few repeats. Exits 1 if the
@@ -18,7 +22,7 @@ from collections.abc import Callable
 import numpy as np
 from fastdtw import fastdtw
 
-from vln.metrics import SUCCESS_DISTANCE, dtw
+from vln.metrics import SUCCESS_DISTANCE, NDTWTracker, dtw, ndtw
 
 
 def plain_dtw(query: list[list[float]], reference: list[list[float]]) -> float:
@@ -50,10 +54,35 @@ def best_time(fn: Callable[[], float], repeats: int) -> tuple[float, float]:
     return best, value
 
 
+def reward_episode(steps: int, points: int, rng: np.random.Generator) -> bool:
+    """Times one episode's per-step nDTW both ways; True if they agree at every step."""
+    path = np.cumsum(rng.normal(scale=0.25 / math.sqrt(3), size=(steps, 3)), axis=0)
+    reference = np.cumsum(rng.normal(scale=0.25 / math.sqrt(3), size=(points, 3)), axis=0)
+
+    def tracked() -> list[float]:
+        tracker = NDTWTracker(reference)
+        return [tracker.add(p) for p in path]
+
+    def recomputed() -> list[float]:
+        return [ndtw(path[: i + 1], reference) for i in range(steps)]
+
+    start = time.perf_counter()
+    a = tracked()
+    t_track = time.perf_counter() - start
+    start = time.perf_counter()
+    b = recomputed()
+    t_full = time.perf_counter() - start
+    print(f"per-step nDTW over a {steps}-step episode, {points}-point reference: "
+          f"tracker {t_track * 1e3:.1f} ms, recomputed {t_full * 1e3:.1f} ms ({t_full / t_track:.1f}x), "
+          f"same at every step: {a == b}")
+    return a == b
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--sizes", type=int, nargs="+", default=[100, 250, 500, 1000])
     parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--episode", type=int, nargs=2, default=[500, 32], metavar=("STEPS", "POINTS"))
     args = parser.parse_args(argv)
     rng = np.random.default_rng(args.seed)
 
@@ -77,6 +106,7 @@ def main(argv: list[str] | None = None) -> int:
               f"{t_plain / t_exact:>10.1f}x | {t_fast / t_exact:>12.1f}x | {str(same):>10} | "
               f"{fast_err:>16.2e}")
     print("OK: identical to the plain DP and faster than both" if ok else "FAILED: see the table")
+    ok &= reward_episode(*args.episode, rng)
     return 0 if ok else 1
 
 

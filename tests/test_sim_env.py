@@ -138,7 +138,7 @@ def test_the_ndtw_reward_sums_to_the_episode_s_ndtw_gained(bench):
         assert sum(expert) > 0.3
         assert not back or (min(back) < 0 and sum(back) < -0.05)
     with pytest.raises(UserError, match="unknown env.reward 'spl'; available: distance, ndtw"):
-        VLNCEEnv(bench.episodes("val_seen"), SimSettings.from_preset("r2r", reward="spl"))
+        SimSettings.from_preset("r2r", reward="spl")
 
 
 def test_truncation_at_max_steps(bench):

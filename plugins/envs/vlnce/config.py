@@ -18,6 +18,8 @@ from typing import Any
 
 from vln.errors import UserError
 
+REWARDS = ("distance", "ndtw")
+
 
 @dataclass(frozen=True)
 class SimSettings:
@@ -61,6 +63,10 @@ class SimSettings:
         if unknown:
             raise UserError(f"unknown simulator settings: {', '.join(unknown)}")
         return replace(PRESETS[preset], **{k: v for k, v in overrides.items() if v is not None})
+
+    def __post_init__(self) -> None:
+        if self.reward not in REWARDS:
+            raise UserError(f"unknown env.reward {self.reward!r}; available: {', '.join(REWARDS)}")
 
     @property
     def num_actions(self) -> int:

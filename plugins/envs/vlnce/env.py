@@ -63,7 +63,6 @@ ENV_ID = "vln/VLNCE-v0"
 # Geodesic distance reported to the metrics for an agent cut off from the goal (inf would poison
 # the split means); far beyond the success distance and any house.
 UNREACHABLE_DISTANCE = 1000.0
-REWARDS = ("distance", "ndtw")
 log = logging.getLogger(__name__)
 
 
@@ -93,8 +92,6 @@ class VLNCEEnv(gymnasium.Env):
         if not 0 <= rank < world:
             raise UserError(f"env rank {rank} out of range for world size {world}")
         self.settings = s = settings or SimSettings()
-        if s.reward not in REWARDS:
-            raise UserError(f"unknown env.reward {s.reward!r}; available: {', '.join(REWARDS)}")
         self.episodes = list(episodes)
         self.shard = list(range(rank, len(self.episodes), world))
         if not self.shard:
