@@ -17,7 +17,9 @@ place: the last ``HELD_STEPS`` positions all the same (walking into a door jamb,
 spot). And two figures of the route: the share of episodes whose path passes the reference path's
 rooms in order and no others ("rooms match"), with the mean nDTW of those episodes and of the
 others, and the share whose first step forward lies within 45° of the reference path's first leg ("first
-leg": did the agent make the instruction's first turn?).
+leg": did the agent make the instruction's first turn?). Last, where the nDTW goes: its mean over the
+successes, the failures that stopped and those that ran to the limit, and the successes' median path
+length (a success that searched the house first scores little nDTW).
 """
 
 from __future__ import annotations
@@ -80,6 +82,10 @@ def _mean(values: np.ndarray) -> float:
     return float(values.mean()) if len(values) else float("nan")
 
 
+def _median(values: np.ndarray) -> float:
+    return float(np.median(values)) if len(values) else float("nan")
+
+
 def _start(episode: dict) -> tuple:
     return (episode["scene_id"], *np.round(episode["start_position"], 2))
 
@@ -130,6 +136,8 @@ def analyse(run: Path, split: str) -> dict[str, float]:
         first_leg.append(_first_leg_kept(path, reference))
         ndtw.append(r["metrics"]["ndtw"])
     fails = max(1, len(rows) - sum(success))
+    ndtw_, success_, limit_ = np.array(ndtw), np.array(success), np.array(limit)
+    lengths = np.array([r["metrics"]["pl"] for r in rows])
     habit = [Counter(r).most_common(1)[0][1] / len(r) for r in reached_by_start.values() if len(r) >= 3]
     return {
         "episodes": len(rows),
@@ -144,6 +152,10 @@ def analyse(run: Path, split: str) -> dict[str, float]:
         "nDTW where they match": _mean(np.array(ndtw)[np.array(rooms_match)]),
         "nDTW elsewhere": _mean(np.array(ndtw)[~np.array(rooms_match)]),
         "first leg": float(np.mean(first_leg)),
+        "nDTW of successes": _mean(ndtw_[success_]),
+        "of stopped failures": _mean(ndtw_[~success_ & ~limit_]),
+        "of failures at the limit": _mean(ndtw_[limit_]),
+        "successes' path length (median)": _median(lengths[success_]),
     }
 
 
