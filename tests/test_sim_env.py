@@ -118,8 +118,8 @@ def test_evaluation_skips_the_expert_where_the_policy_does_not_read_it(bench):
 
 def test_the_ndtw_reward_sums_to_the_episode_s_ndtw_gained(bench):
     """``env.reward=ndtw``: each step pays what it added to the path's nDTW, so an episode pays its
-    nDTW less that of standing at the start; the expert's steps pay, walking back from the goal
-    costs."""
+    nDTW less that of standing at the start, and a successful STOP the success reward; the
+    expert's steps pay, walking back from the goal costs."""
     settings = SimSettings.from_preset("r2r", rgb_size=(8, 8), depth_size=(8, 8), reward="ndtw")
     env = VLNCEEnv(bench.episodes("val_seen"), settings)
     for walk_back in (False, True):
@@ -132,8 +132,8 @@ def test_the_ndtw_reward_sums_to_the_episode_s_ndtw_gained(bench):
         for action in [2] * 12 + [1] * 10 if walk_back else []:
             _, reward, *_, info = env.step(action)
             back.append(reward)
-        *_, terminated, _, info = env.step(0)
-        assert terminated
+        _, stop, terminated, _, info = env.step(0)
+        assert terminated and stop == settings.success_reward * info["metrics"]["sr"]
         assert math.isclose(sum(expert + back), info["metrics"]["ndtw"] - start, abs_tol=1e-9)
         assert sum(expert) > 0.3
         assert not back or (min(back) < 0 and sum(back) < -0.05)

@@ -49,7 +49,7 @@ class SimSettings:
     scene_cache: int = 32  # scenes kept loaded per process
     grid_cache: str = ""  # a folder for the scenes' built navigation grids ("": build at every load)
     # the reward of RL trainers: "distance", habitat's (the geodesic distance gained, slack_reward a
-    # step, success_reward on a successful STOP), or "ndtw", the nDTW gained (Ilharco et al. 2019)
+    # step), or "ndtw", the nDTW gained (Ilharco et al. 2019); both + success_reward on a successful STOP
     reward: str = "distance"
     success_reward: float = 2.5
     slack_reward: float = -0.01

@@ -15,8 +15,9 @@ Reward (for RL trainers and ``trainer.rl_weight``; VLN-CE's imitation learners i
 ``SimSettings.reward``: ``distance``, the reduction of the geodesic distance to the goal each step,
 plus ``slack_reward`` per step and ``success_reward`` on a successful STOP (habitat's navigation
 reward); ``ndtw``, the step's gain in the nDTW of the path so far (Ilharco et al. 2019), which sums
-over an episode to its nDTW less that of standing at the start: a path that wanders off the
-reference loses what it had.
+over an episode to its nDTW less that of standing at the start (a path that wanders off the
+reference loses what it had), and ``success_reward`` on a successful STOP too: no step of the path
+pays a STOP, so without it a policy gradient learns not to stop.
 
 Vector envs: under ``AsyncVectorEnv`` pass ``shared_memory=False``. gymnasium 1.4 reads ``Text``
 observations out of shared memory once, when the vector env is built, so every later
@@ -212,8 +213,8 @@ class VLNCEEnv(gymnasium.Env):
         else:
             progress = prev - geo if math.isfinite(prev) and math.isfinite(geo) else 0.0
             reward = progress + s.slack_reward
-            if terminated and geo < s.success_distance:
-                reward += s.success_reward
+        if terminated and geo < s.success_distance:
+            reward += s.success_reward
         info = self._info(geo)
         info["collided"] = collided
         if terminated or truncated:
