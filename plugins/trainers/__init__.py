@@ -68,8 +68,9 @@ class DaggerConfig:
     room_head_pretrain: int = 500
     # Not VLN-CE's: the weight of a policy-gradient term on the steps where the policy's own sampled
     # action was executed, the env's reward to the episode's end against the batch's mean (mixed
-    # imitation and RL, as RCM, Wang et al. 2019); with env.reward=ndtw it trains what nDTW scores.
-    # 0: imitation only
+    # imitation and RL, as RCM, Wang et al. 2019). 0: imitation only. With env.reward=ndtw and 0.5 it
+    # found goals by searching rather than the route, and at one seed of two lost STOP
+    # (docs/agents.md, "Where nDTW goes")
     rl_weight: float = 0.0
 
 
