@@ -136,7 +136,7 @@ def analyse(run: Path, split: str) -> dict[str, float]:
         first_leg.append(_first_leg_kept(path, reference))
         ndtw.append(r["metrics"]["ndtw"])
     fails = max(1, len(rows) - sum(success))
-    ndtw_, success_, limit_ = np.array(ndtw), np.array(success), np.array(limit)
+    ndtw, success, limit = np.array(ndtw), np.array(success), np.array(limit)
     lengths = np.array([r["metrics"]["pl"] for r in rows])
     habit = [Counter(r).most_common(1)[0][1] / len(r) for r in reached_by_start.values() if len(r) >= 3]
     return {
@@ -149,13 +149,13 @@ def analyse(run: Path, split: str) -> dict[str, float]:
         "at the step limit": float(np.mean(limit)),
         "held in place": float(np.mean(held)),
         "rooms match": float(np.mean(rooms_match)),
-        "nDTW where they match": _mean(np.array(ndtw)[np.array(rooms_match)]),
-        "nDTW elsewhere": _mean(np.array(ndtw)[~np.array(rooms_match)]),
+        "nDTW where they match": _mean(ndtw[np.array(rooms_match)]),
+        "nDTW elsewhere": _mean(ndtw[~np.array(rooms_match)]),
         "first leg": float(np.mean(first_leg)),
-        "nDTW of successes": _mean(ndtw_[success_]),
-        "of stopped failures": _mean(ndtw_[~success_ & ~limit_]),
-        "of failures at the limit": _mean(ndtw_[limit_]),
-        "successes' path length (median)": _median(lengths[success_]),
+        "nDTW of successes": _mean(ndtw[success]),
+        "of stopped failures": _mean(ndtw[~success & ~limit]),
+        "of failures at the limit": _mean(ndtw[limit]),
+        "successes' path length (median)": _median(lengths[success]),
     }
 
 

@@ -575,6 +575,12 @@ def run_episodes(policy: Any, envs: gymnasium.vector.VectorEnv, quotas: Sequence
         prev_action = actions
 
 
+def returns_to_go(rewards: torch.Tensor, valid: torch.Tensor) -> torch.Tensor:
+    """(T, B) Σ_{t' >= t} r_t' within each episode (padding contributes 0 and gets 0): what a
+    policy gradient reinforces each action by."""
+    return (rewards * valid).flip(0).cumsum(0).flip(0) * valid
+
+
 def spread(num_episodes: int, num_envs: int) -> list[int]:
     """Episodes per sub-environment when ``num_episodes`` are shared as evenly as possible."""
     return [num_episodes // num_envs + (1 if i < num_episodes % num_envs else 0) for i in range(num_envs)]

@@ -27,7 +27,7 @@ from vln.plugins.trainers import (
 from vln.plugins.trainers.bandit import BanditTrainer, immediate_reward
 from vln.plugins.trainers.dqn import DQNTrainer, EpsilonGreedy, Replay, epsilon_at
 from vln.plugins.trainers.oracle_planner import OraclePlannerTrainer
-from vln.plugins.trainers.reinforce import ReinforceTrainer, returns_to_go
+from vln.plugins.trainers.reinforce import ReinforceTrainer
 from vln.plugins.trainers.supervised import (
     BEST,
     StepBatch,
@@ -36,7 +36,7 @@ from vln.plugins.trainers.supervised import (
     imitation_loss,
     step_minibatches,
 )
-from vln.rollout import Rollout
+from vln.rollout import Rollout, returns_to_go
 
 single_thread = pytest.fixture(autouse=True)(one_thread)
 SMALL = {"episodes_per_epoch": 6, "select_episodes": 2, "batch_size": 8}
@@ -186,7 +186,8 @@ def test_bandit_uses_the_immediate_reward_and_reinforce_the_return():
         infos=[{}, {}],
     )
     torch.testing.assert_close(immediate_reward(batch), torch.tensor([[1.0, -1.0], [2.0, 0.5], [3.0, 0.0]]))
-    torch.testing.assert_close(returns_to_go(batch), torch.tensor([[6.0, -0.5], [5.0, 0.5], [3.0, 0.0]]))
+    torch.testing.assert_close(returns_to_go(batch.rewards, batch.valid),
+                               torch.tensor([[6.0, -0.5], [5.0, 0.5], [3.0, 0.0]]))
 
 
 def test_step_minibatches_mix_episodes_and_use_every_step_once():

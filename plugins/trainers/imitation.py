@@ -55,6 +55,7 @@ from vln.rollout import (
     EpisodeFile,
     Rollout,
     make_vector_env,
+    returns_to_go,
     run_episodes,
     save_episodes,
     spread,
@@ -82,7 +83,7 @@ def policy_gradient_loss(logits: torch.Tensor, actions: torch.Tensor, rewards: t
     own = own & valid
     if int(own.sum()) < 2:
         return logits.sum() * 0.0
-    returns = (rewards * valid).flip(0).cumsum(0).flip(0)[own]
+    returns = returns_to_go(rewards, valid)[own]
     advantage = (returns - returns.mean()) / (returns.std() + 1e-8)
     taken = F.log_softmax(logits.float(), -1).gather(-1, actions.unsqueeze(-1)).squeeze(-1)[own]
     return -(advantage * taken).mean()

@@ -15,20 +15,14 @@ from typing import Any
 from torch import Tensor
 
 from vln.plugins.trainers.bandit import BanditTrainer
-from vln.rollout import Rollout
-
-
-def returns_to_go(batch: Rollout) -> Tensor:
-    """(T, B) Σ_{t' >= t} r_t' within each episode (padding contributes 0)."""
-    rewards = batch.rewards * batch.valid
-    return rewards.flip(0).cumsum(0).flip(0) * batch.valid
+from vln.rollout import Rollout, returns_to_go
 
 
 class ReinforceTrainer(BanditTrainer):
     name = "reinforce"
 
     def target(self, batch: Rollout) -> Tensor:
-        return returns_to_go(batch)
+        return returns_to_go(batch.rewards, batch.valid)
 
 
 def factory(cfg: Any, **_: Any) -> ReinforceTrainer:
