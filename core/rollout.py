@@ -50,7 +50,9 @@ class Rollout:
     batch is one segment); ``valid`` is False on padding. ``extras`` holds per-step values from the
     infos (``geodesic_distance`` (T, B) float, metres to the goal at obs_t) and ``own``, 1 where the
     executed action was the policy's own sample (not the expert's, nor a detour's, nor argmax):
-    what a policy-gradient term may reinforce.
+    what a policy-gradient term may reinforce; ``logp``, the log-probability the acting policy gave
+    that action (0 where it did not sample), from which the term measures how far training has
+    moved the policy since.
     """
 
     obs: dict[str, torch.Tensor]
@@ -354,6 +356,7 @@ class _Episode:
         self.experts: list[int] = []
         self.rewards: list[float] = []
         self.own: list[bool] = []
+        self.logp: list[float] = []
         self.step_values: dict[str, list[float]] = {k: [] for k in STEP_INFO_KEYS}
         self.step_infos: list[dict[str, Any]] = []
         self.info = info  # the info that came with the observation about to be acted on
@@ -364,7 +367,8 @@ class _Episode:
         value = self.info.get(EXPERT_KEY)
         return MISSING_EXPERT if value is None else int(value)
 
-    def record(self, obs: dict[str, np.ndarray], i: int, action: int, reward: float, own: bool) -> None:
+    def record(self, obs: dict[str, np.ndarray], i: int, action: int, reward: float, own: bool,
+               logp: float) -> None:
         if self.keep_obs:
             for k, v in obs.items():
                 self.obs.setdefault(k, []).append(np.array(v[i], copy=True))
@@ -372,6 +376,7 @@ class _Episode:
         self.experts.append(self.expert)
         self.rewards.append(reward)
         self.own.append(own)
+        self.logp.append(logp if own else 0.0)
         for k in STEP_INFO_KEYS:
             value = self.info.get(k)
             self.step_values[k].append(float("nan") if value is None else float(value))
@@ -390,6 +395,7 @@ class _Episode:
             if not all(np.isnan(values)):
                 extras[k] = torch.tensor(values, dtype=torch.float32)[:, None]
         extras["own"] = torch.tensor(self.own, dtype=torch.float32)[:, None]
+        extras["logp"] = torch.tensor(self.logp, dtype=torch.float32)[:, None]
         return Rollout(
             obs={k: torch.from_numpy(np.stack(v))[:, None] for k, v in self.obs.items()},
             instructions=[self.instruction],
@@ -487,6 +493,7 @@ def run_episodes(policy: Any, envs: gymnasium.vector.VectorEnv, quotas: Sequence
             actions = experts.clamp(min=0)  # sub-envs with no episode: any action, dropped
             use_expert = acting
             own = [False] * N
+            logp = [0.0] * N
         else:
             # Sub-environments with no episode reuse some instruction: their outputs are discarded.
             filler = next(r for r in rows if r is not None)
@@ -511,6 +518,7 @@ def run_episodes(policy: Any, envs: gymnasium.vector.VectorEnv, quotas: Sequence
                 use_expert = torch.rand(N, generator=generator).to(device) < beta
                 actions = torch.where(use_expert & (experts >= 0), experts, actions)
             own = [False] * N if deterministic else (~(use_expert & (experts >= 0))).tolist()
+            logp = torch.log_softmax(out.logits.float(), -1).gather(-1, actions[:, None]).squeeze(-1).tolist()
         if detour > 0.0:
             starts = (torch.rand(N, generator=generator) < detour).tolist()
             picks = torch.randint(len(detours), (N,), generator=generator).tolist()
@@ -542,7 +550,7 @@ def run_episodes(policy: Any, envs: gymnasium.vector.VectorEnv, quotas: Sequence
                 continue
             if ep is None:
                 continue
-            ep.record(recorded, i, int(actions_np[i]), float(rewards[i]), bool(own[i]))
+            ep.record(recorded, i, int(actions_np[i]), float(rewards[i]), bool(own[i]), float(logp[i]))
             if not done[i]:
                 ep.info = infos[i]
                 continuing[i] = True
@@ -575,10 +583,18 @@ def run_episodes(policy: Any, envs: gymnasium.vector.VectorEnv, quotas: Sequence
         prev_action = actions
 
 
-def returns_to_go(rewards: torch.Tensor, valid: torch.Tensor) -> torch.Tensor:
-    """(T, B) Σ_{t' >= t} r_t' within each episode (padding contributes 0 and gets 0): what a
-    policy gradient reinforces each action by."""
-    return (rewards * valid).flip(0).cumsum(0).flip(0) * valid
+def returns_to_go(rewards: torch.Tensor, valid: torch.Tensor, gamma: float = 1.0) -> torch.Tensor:
+    """(T, B) Σ_{t' >= t} γ^(t'-t) r_t' within each episode (padding contributes 0 and gets 0): what
+    a policy gradient reinforces each action by."""
+    rewards = rewards * valid
+    if gamma == 1.0:
+        return rewards.flip(0).cumsum(0).flip(0) * valid
+    out = torch.zeros_like(rewards)
+    running = torch.zeros_like(rewards[0])
+    for t in range(rewards.shape[0] - 1, -1, -1):
+        running = rewards[t] + gamma * running
+        out[t] = running
+    return out * valid
 
 
 def spread(num_episodes: int, num_envs: int) -> list[int]:

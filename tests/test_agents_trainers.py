@@ -16,6 +16,7 @@ from vln.plugins.trainers import DaggerConfig, ImitationConfig
 from vln.plugins.trainers.dagger import DaggerTrainer, beta_schedule
 from vln.plugins.trainers.imitation import (
     DATA_DIR,
+    Critic,
     ImitationTrainer,
     imitation_loss,
     inflection_weights,
@@ -112,37 +113,76 @@ def test_dagger_aggregates_rounds_with_decaying_beta(tmp_path):
     assert len(logger.series("loss/task")) == 2 * (2 + 4 + 6)
 
 
-def test_the_policy_gradient_term_favours_the_own_actions_that_paid_more():
-    """Two actions taken equally often, one paid 1 and one 0: a step on the term raises the first's
-    probability. Steps the policy did not choose (``own`` False) and padding carry no gradient."""
+def test_the_policy_gradient_term_favours_the_own_actions_with_an_advantage():
+    """Two actions taken equally often, one above its state's value and one below: a step on the
+    term raises the first's probability and lowers the second's. Steps the policy did not choose
+    (``own`` False) carry no gradient, nor does the advantage (the critic's value)."""
     logits = torch.zeros(3, 4, 4, requires_grad=True)
     actions = torch.tensor([[0, 1, 0, 1]] * 3)
-    rewards = torch.tensor([[0.0] * 4, [0.0] * 4, [1.0, 0.0, 1.0, 0.0]])
-    valid = torch.ones(3, 4, dtype=torch.bool)
+    value = torch.zeros(3, 4, requires_grad=True)
+    advantages = torch.tensor([[1.0, -1.0, 1.0, -1.0]] * 3) - value
+    sampled = torch.full((3, 4), math.log(0.25))  # what the acting policy (these logits) gave them
     own = torch.tensor([[True] * 4, [True] * 4, [False] * 4])
-    policy_gradient_loss(logits, actions, rewards, valid, own).backward()
+    policy_gradient_loss(logits, actions, advantages, sampled, own).backward()
     grad = logits.grad
     assert (grad[:2, [0, 2], 0] < 0).all() and (grad[:2, [1, 3], 1] > 0).all()  # descent: up and down
-    assert not grad[2].any()
-    padded = policy_gradient_loss(logits, actions, rewards, valid & False, own)
-    assert float(padded) == 0.0 and padded.requires_grad
+    assert not grad[2].any() and value.grad is None
+    none = policy_gradient_loss(logits, actions, advantages, sampled, own & False)
+    assert float(none.detach()) == 0.0 and none.requires_grad
+
+
+def test_the_policy_gradient_term_stops_pushing_once_the_policy_moved_past_the_clip():
+    """PPO's clip: an action with a negative advantage whose probability has already fallen below
+    (1 - ε) of what it was sampled with gets no more gradient, nor one with a positive advantage
+    risen above (1 + ε); within the clip both still move."""
+    actions = torch.tensor([[0, 1]])
+    advantages = torch.tensor([[1.0, -1.0]])
+    own = torch.ones(1, 2, dtype=torch.bool)
+    for shift, moved in ((0.0, True), (0.5, False)):  # logit 0 ± 0.5 over 3 others: past the clip
+        logits = torch.zeros(1, 2, 4)
+        logits[0, 0, 0], logits[0, 1, 1] = shift, -shift
+        logits.requires_grad_(True)
+        policy_gradient_loss(logits, actions, advantages, torch.full((1, 2), math.log(0.25)), own).backward()
+        assert bool(logits.grad.abs().sum() > 0) == moved
+
+
+def test_the_critic_learns_each_state_s_return_so_a_stop_is_not_judged_by_the_batch_mean():
+    """Beliefs of two kinds of state, one whose return is 1 (walking on pays) and one whose return
+    is 0 (a STOP, after which nothing pays): fitted, the critic values each at its own return, so
+    the STOP's advantage is ~0, where the batch mean (0.5) would have made it -0.5."""
+    torch.manual_seed(0)
+    critic = Critic(8)
+    beliefs = torch.cat([torch.randn(32, 8) + 2.0, torch.randn(32, 8) - 2.0])
+    returns = torch.cat([torch.ones(32), torch.zeros(32)])
+    optimizer = torch.optim.Adam(critic.parameters(), lr=1e-2)
+    for _ in range(300):
+        optimizer.zero_grad()
+        torch.nn.functional.mse_loss(critic(beliefs), returns).backward()
+        optimizer.step()
+    stop_advantage = (returns - critic(beliefs))[32:]
+    assert stop_advantage.abs().max() < 0.1
+    belief = torch.randn(4, 8, requires_grad=True)
+    critic(belief).sum().backward()
+    assert belief.grad is None  # the policy's features are left to the imitation loss
 
 
 def test_dagger_adds_the_policy_gradient_on_its_own_rounds_only(tmp_path):
-    """``trainer.rl_weight``: round 0 (the expert's) has no own steps, so no term; round 1's
-    updates carry it where their batch holds some of its episodes, and train other weights than
-    imitation alone."""
+    """``trainer.rl_weight``: the critic fits from round 0 on; round 0 (the expert's) has no own
+    steps, so no term; round 1's updates carry it where their batch holds some of its episodes,
+    and train other weights than imitation alone."""
     weights = {}
     for rl in (0.0, 1.0):
         logger = ListLogger()
         policy = build_policy("seq2seq")
         _dagger(rl_weight=rl).fit(make_ctx(tmp_path / str(rl), policy, TinyNav(train=32), logger=logger))
-        pg = [m.get("loss/policy_gradient") for _, m in logger.records if "loss/task" in m]
+        updates = [m for _, m in logger.records if "loss/task" in m]
+        pg = [m.get("loss/policy_gradient") for m in updates]
         assert len(pg) == 2 * (2 + 4)
         if rl:
             assert pg[:4] == [None] * 4 and any(v is not None and v != 0 for v in pg[4:])
+            assert all(math.isfinite(m["loss/critic"]) for m in updates)
         else:
-            assert pg == [None] * len(pg)
+            assert pg == [None] * len(pg) and not any("loss/critic" in m for m in updates)
         weights[rl] = torch.cat([p.detach().flatten() for p in policy.parameters()])
     assert not torch.equal(weights[0.0], weights[1.0])
 
@@ -162,8 +202,10 @@ class KillAt(ListLogger):
         super().log_metrics(step, metrics)
 
 
-@pytest.mark.parametrize("kill_step", [10])  # iteration 1, epoch 1: resumes after a round and an epoch
-def test_a_killed_run_resumes_to_the_uninterrupted_result(tmp_path, kill_step):
+# iteration 1, epoch 1: resumes after a round and an epoch; with rl_weight the critic (in the
+# checkpoint) sets the policy gradient of the resumed updates
+@pytest.mark.parametrize("kill_step, rl_weight", [(10, 0.0), (10, 1.0)])
+def test_a_killed_run_resumes_to_the_uninterrupted_result(tmp_path, kill_step, rl_weight):
     benchmark = TinyNav(train=24, val=8)
 
     def run(run_dir, logger, resume, seed=0):
@@ -171,7 +213,7 @@ def test_a_killed_run_resumes_to_the_uninterrupted_result(tmp_path, kill_step):
         aux = {"noisy": NoisyAux(policy.belief_size)}
         torch.manual_seed(123)  # what seed_everything does before fit in vln.experiment
         ctx = make_ctx(run_dir, policy, benchmark, resume=resume, aux_tasks=aux, logger=logger)
-        _dagger().fit(ctx)
+        _dagger(rl_weight=rl_weight).fit(ctx)
         return policy, aux["noisy"]
 
     whole, whole_aux = run(tmp_path / "a", ListLogger(), resume=False)

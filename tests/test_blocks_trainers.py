@@ -188,6 +188,9 @@ def test_bandit_uses_the_immediate_reward_and_reinforce_the_return():
     torch.testing.assert_close(immediate_reward(batch), torch.tensor([[1.0, -1.0], [2.0, 0.5], [3.0, 0.0]]))
     torch.testing.assert_close(returns_to_go(batch.rewards, batch.valid),
                                torch.tensor([[6.0, -0.5], [5.0, 0.5], [3.0, 0.0]]))
+    # discounted (trainer.rl_gamma): each later reward counts γ per step less; padding still 0
+    torch.testing.assert_close(returns_to_go(batch.rewards, batch.valid, 0.5),
+                               torch.tensor([[1 + 1 + 0.75, -1 + 0.25], [2 + 1.5, 0.5], [3.0, 0.0]]))
 
 
 def test_step_minibatches_mix_episodes_and_use_every_step_once():

@@ -128,12 +128,14 @@ def test_instructions_name_the_goal_and_vary(tiny_dataset):  # noqa: F811
 
 
 def test_read_back_by_the_simulator_benchmark_and_expert_succeeds(tiny_dataset):  # noqa: F811
-    """The sim's reader loads every split; its own expert finishes every val episode; STOP fails."""
+    """The sim's reader loads every split; its own expert finishes every val episode; STOP fails.
+    The reward settings reach the simulator and leave the dataset (its hash) as it was."""
     cfg = OmegaConf.structured(tiny_config())
-    cfg.scene_cache = 3
+    cfg.scene_cache, cfg.reward, cfg.success_reward = 3, "ndtw", 0.0
     bench = make_benchmark(cfg, seed=0, data_dir=tiny_dataset.parent)
     assert bench.name == "rooms" and bench.eval_splits == ("val_seen", "val_unseen")
-    assert bench.settings.scene_cache == 3
+    settings = bench.settings
+    assert (settings.scene_cache, settings.reward, settings.success_reward) == (3, "ndtw", 0.0)
     assert bench.root == tiny_dataset and bench.summary["hash"] == tiny_dataset.name.split("-")[1]
     for split in SPLITS:
         assert len(bench.episodes(split)) == TINY[f"{split}_episodes"]

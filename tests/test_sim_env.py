@@ -197,9 +197,10 @@ def test_gymnasium_make_and_plugin_registration(bench):
 
     cfg = OmegaConf.structured(VLNCEConfig(data_root=str(bench.episodes_dir.parent),
                                            episodes_dir=bench.episodes_dir.name, scenes_dir="scenes",
-                                           resolution=16, eval_splits=["val_seen"]))
+                                           resolution=16, eval_splits=["val_seen"], success_reward=1.0))
     built = factory(cfg, seed=0, data_dir=bench.episodes_dir.parent)
     assert built.settings.rgb_size == (16, 16) and built.settings.turn_angle == 15.0
+    assert built.settings.success_reward == 1.0
     assert built.make_env("val_seen").reset(seed=0)[0]["rgb"].shape == (16, 16, 3)
     assert built.action_names == ("STOP", "MOVE_FORWARD", "TURN_LEFT", "TURN_RIGHT")
     rxr = SimSettings.from_preset("rxr")

@@ -72,6 +72,7 @@ class DaggerConfig:
     # found goals by searching rather than the route, and at one seed of two lost STOP
     # (docs/agents.md, "Where nDTW goes")
     rl_weight: float = 0.0
+    rl_gamma: float = 1.0  # the discount of the rewards to the episode's end
 
 
 def _il_trainer(module: str) -> Callable[..., Any]:

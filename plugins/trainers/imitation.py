@@ -75,18 +75,40 @@ def inflection_weights(expert_actions: torch.Tensor, valid: torch.Tensor, coef: 
     return weights * (valid & (expert_actions != MISSING_EXPERT)).float()
 
 
-def policy_gradient_loss(logits: torch.Tensor, actions: torch.Tensor, rewards: torch.Tensor,
-                         valid: torch.Tensor, own: torch.Tensor) -> torch.Tensor:
-    """REINFORCE on the (T, B) steps ``own`` marks, each action's return to the episode's end
-    (whoever acted later) standardised over those steps: the batch's mean is the baseline, and the
-    scale stays that of the imitation loss whatever the reward's units."""
-    own = own & valid
+CLIP = 0.2  # PPO's ε (Schulman et al. 2017)
+
+
+def policy_gradient_loss(logits: torch.Tensor, actions: torch.Tensor, advantages: torch.Tensor,
+                         behaviour_logp: torch.Tensor, own: torch.Tensor) -> torch.Tensor:
+    """PPO's clipped surrogate on the (T, B) steps ``own`` marks: each action's advantage (its
+    return to the episode's end less the critic's value), divided by their spread so the scale
+    stays that of the imitation loss, times the ratio of its probability now to when it was
+    sampled, clipped to 1 ± ``CLIP``. A round's episodes are trained on for several epochs: plain
+    REINFORCE on them pushed the probability of actions with a negative advantage on towards 0
+    long after the sample said anything, and the policy stopped stopping (docs/agents.md)."""
     if int(own.sum()) < 2:
         return logits.sum() * 0.0
-    returns = returns_to_go(rewards, valid)[own]
-    advantage = (returns - returns.mean()) / (returns.std() + 1e-8)
+    advantage = advantages[own].detach()
+    advantage = advantage / (advantage.std() + 1e-8)
     taken = F.log_softmax(logits.float(), -1).gather(-1, actions.unsqueeze(-1)).squeeze(-1)[own]
-    return -(advantage * taken).mean()
+    ratio = torch.exp(taken - behaviour_logp[own])
+    return -torch.minimum(ratio * advantage, ratio.clamp(1 - CLIP, 1 + CLIP) * advantage).mean()
+
+
+class Critic(torch.nn.Module):
+    """The value of a belief: the return to the episode's end its step can expect, the baseline of
+    the policy-gradient term. A state's own baseline, not the batch's mean: with the mean, a STOP
+    (no step pays after it) looked worse than the walking of well-going episodes, and the term
+    taught the policy not to stop (docs/agents.md, "Where nDTW goes"). It reads the belief
+    detached, so its fit leaves the policy's features to the imitation loss."""
+
+    def __init__(self, belief_size: int, hidden: int = 64) -> None:
+        super().__init__()
+        self.net = torch.nn.Sequential(torch.nn.Linear(belief_size, hidden), torch.nn.ReLU(),
+                                       torch.nn.Linear(hidden, 1))
+
+    def forward(self, belief: torch.Tensor) -> torch.Tensor:
+        return self.net(belief.detach().float()).squeeze(-1)
 
 
 def imitation_loss(logits: torch.Tensor, expert_actions: torch.Tensor, weights: torch.Tensor) -> torch.Tensor:
@@ -300,10 +322,14 @@ class Learner:
         self.device = torch.device(ctx.device)
         self.policy = ctx.policy.to(self.device)
         self.aux_tasks = {n: t.to(self.device) for n, t in ctx.aux_tasks.items()}
-        self.optimizer = adam([self.policy, *self.aux_tasks.values()], float(cfg.lr), name)
+        self.rl_weight = float(cfg.get("rl_weight", 0.0))
+        self.critic = Critic(int(self.policy.belief_size)).to(self.device) if self.rl_weight > 0 else None
+        critics = [self.critic] if self.critic is not None else []
+        self.optimizer = adam([self.policy, *self.aux_tasks.values(), *critics], float(cfg.lr), name)
         self.params = [p for group in self.optimizer.param_groups for p in group["params"]]
         self.model = distributed.wrap(self.policy)  # DDP over several processes, the policy over one
         self.aux_models = {n: distributed.wrap(t) for n, t in self.aux_tasks.items()}
+        self.critic_model = distributed.wrap(self.critic) if self.critic is not None else None
         self.rng = np.random.default_rng(int(ctx.seed))
         self.epoch_rng: dict[str, Any] = self.rng.bit_generator.state  # what the epoch's shuffle came from
         self.step = 0
@@ -324,6 +350,8 @@ class Learner:
         load_weights(self.policy, state["policy"], latest)
         for n, task in self.aux_tasks.items():
             load_weights(task, state["aux"][n], latest)
+        if self.critic is not None:
+            load_weights(self.critic, state["critic"], latest)
         self.optimizer.load_state_dict(state["optimizer"])
         trainer = state["trainer"]
         if trainer.get("name") != self.name:
@@ -340,6 +368,7 @@ class Learner:
         return self.ctx.checkpoints.save(self.step, {
             "policy": self.policy.state_dict(),
             "aux": {n: t.state_dict() for n, t in self.aux_tasks.items()},
+            **({"critic": self.critic.state_dict()} if self.critic is not None else {}),
             "optimizer": self.optimizer.state_dict(),
             "trainer": {"name": self.name, "step": self.step, **self.position},
             "rng": {"torch": torch.get_rng_state(), "numpy": self.rng.bit_generator.state,
@@ -375,12 +404,18 @@ class Learner:
         for name, loss in policy.supervised_losses(out.extras, batch.obs, batch.valid).items():
             total = total + loss
             logs[f"loss/{name}"] = float(loss.detach())
-        rl_weight = float(self.cfg.get("rl_weight", 0.0))
-        own = batch.extras["own"] > 0 if "own" in batch.extras else None
-        if rl_weight > 0 and own is not None and bool(own.any()):
-            pg = policy_gradient_loss(out.logits, batch.actions, batch.rewards, batch.valid, own)
-            total = total + rl_weight * pg
-            logs["loss/policy_gradient"] = float(pg.detach())
+        if self.critic_model is not None:  # fitted from round 0 on; the term needs the policy's own steps
+            returns = returns_to_go(batch.rewards, batch.valid, float(self.cfg.get("rl_gamma", 1.0)))
+            value = self.critic_model(out.belief)
+            critic_loss = F.mse_loss(value[batch.valid], returns[batch.valid].float())
+            total = total + critic_loss
+            logs["loss/critic"] = float(critic_loss.detach())
+            own = batch.extras["own"] > 0 if "own" in batch.extras else None
+            if own is not None and bool(own.any()):
+                pg = policy_gradient_loss(out.logits, batch.actions, returns - value, batch.extras["logp"],
+                                          own & batch.valid)
+                total = total + self.rl_weight * pg
+                logs["loss/policy_gradient"] = float(pg.detach())
         if not bool(torch.isfinite(total)):
             latest = self.ctx.checkpoints.latest()
             where = f"iteration {self.position['iteration']}, epoch {self.position['epoch']}"

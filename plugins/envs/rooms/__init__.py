@@ -79,6 +79,7 @@ class RoomsConfig:
     # loading it again reads it (0.1 s) instead of building it from the mesh (1.5 s)
     grid_cache: bool = True
     reward: str = "distance"  # what RL trainers and trainer.rl_weight learn from (SimSettings)
+    success_reward: float = 2.5  # added to either reward on a successful STOP
     # grid of room-type labels on the training split's frames (``labels.RoomLabels``), what the
     # CMA policy's room head learns from; 0: none
     room_labels: int = 4
@@ -133,6 +134,7 @@ def make_benchmark(cfg: Any, *, seed: int = 0, data_dir: Path | None = None, cac
         scene_cache=int(cfg.scene_cache),
         grid_cache=grids,
         reward=str(cfg.reward),
+        success_reward=float(cfg.success_reward),
     )
     return RoomsBenchmark(
         root, settings=settings, train_split=cfg.train_split, eval_splits=tuple(cfg.eval_splits),

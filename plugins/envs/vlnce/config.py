@@ -122,6 +122,7 @@ class VLNCEConfig:
     # house takes seconds to build each time a process loads it
     grid_cache: bool = True
     reward: str = "distance"  # what RL trainers and trainer.rl_weight learn from (SimSettings)
+    success_reward: float = 2.5  # added to either reward on a successful STOP
 
 
 def grid_folder(enabled: bool, cache_dir: Path | None) -> str:
@@ -158,4 +159,5 @@ def settings_from_config(cfg: Any, cache_dir: Path | None = None) -> SimSettings
         allow_sliding=get("allow_sliding"), max_steps=get("max_steps"), up_axis=get("up_axis"),
         expert_goal_radius=get("expert_goal_radius"), use_box_renderer=get("use_box_renderer"),
         grid_cache=grid_folder(bool(get("grid_cache")), cache_dir), reward=get("reward"),
+        success_reward=get("success_reward"),
     )
