@@ -67,10 +67,9 @@ class DaggerConfig:
     # as imitation's, on the first round's episodes; its loss levels off by ~500 updates
     room_head_pretrain: int = 500
     # Not VLN-CE's: the weight of a policy-gradient term on the steps where the policy's own sampled
-    # action was executed, the env's reward to the episode's end against the batch's mean (mixed
-    # imitation and RL, as RCM, Wang et al. 2019). 0: imitation only. With env.reward=ndtw and 0.5 it
-    # found goals by searching rather than the route, and at one seed of two lost STOP
-    # (docs/agents.md, "Where nDTW goes")
+    # action was executed (mixed imitation and RL, as RCM, Wang et al. 2019): PPO's clipped ratio,
+    # the env's reward to the episode's end less a critic's value of the belief. 0: imitation only.
+    # With env.reward=ndtw and 0.5 it raised SR at seed 0 but not nDTW (docs/agents.md, "A critic")
     rl_weight: float = 0.0
     rl_gamma: float = 1.0  # the discount of the rewards to the episode's end
 

@@ -7,7 +7,9 @@ every step, inflection-weighted (Wijmans et al. 2019, as VLN-CE): steps where th
 changes from the previous step weigh ``inflection_weight`` (3.2 on R2R, 1.9 on RxR), the rest 1,
 and each episode's loss is normalised by its total weight before averaging over the batch.
 
-Total loss = task loss (+ the progress monitor's, when the policy has one) + Σ β_i · aux loss_i.
+Total loss = task loss (+ the progress monitor's, when the policy has one) + Σ β_i · aux loss_i
+(+ ``rl_weight`` · the policy-gradient term on the policy's own steps + its critic's squared error,
+when ``rl_weight`` > 0: DAgger's rounds after the first).
 
 This file also holds what ``dagger.py`` reuses, since DAgger is this loop plus data aggregation:
 ``Learner`` (optimizer, RNG, checkpoints, one update, one epoch) and ``collect_dataset``.
@@ -85,7 +87,8 @@ def policy_gradient_loss(logits: torch.Tensor, actions: torch.Tensor, advantages
     stays that of the imitation loss, times the ratio of its probability now to when it was
     sampled, clipped to 1 ± ``CLIP``. A round's episodes are trained on for several epochs: plain
     REINFORCE on them pushed the probability of actions with a negative advantage on towards 0
-    long after the sample said anything, and the policy stopped stopping (docs/agents.md)."""
+    long after the sample said anything, and with the success reward the policy found no goal at
+    all (docs/agents.md, "A critic and PPO's clip")."""
     if int(own.sum()) < 2:
         return logits.sum() * 0.0
     advantage = advantages[own].detach()
@@ -96,7 +99,7 @@ def policy_gradient_loss(logits: torch.Tensor, actions: torch.Tensor, advantages
 
 
 class Critic(torch.nn.Module):
-    """The value of a belief: the return to the episode's end its step can expect, the baseline of
+    """The value of a belief: the (discounted) return its step can expect, the baseline of
     the policy-gradient term. A state's own baseline, not the batch's mean: with the mean, a STOP
     (no step pays after it) looked worse than the walking of well-going episodes, and the term
     taught the policy not to stop (docs/agents.md, "Where nDTW goes"). It reads the belief
