@@ -19,7 +19,10 @@ rooms in order and no others ("rooms match"), with the mean nDTW of those episod
 others, and the share whose first step forward lies within 45° of the reference path's first leg ("first
 leg": did the agent make the instruction's first turn?). Last, where the nDTW goes: its mean over the
 successes, the failures that stopped and those that ran to the limit, and the successes' median path
-length (a success that searched the house first scores little nDTW).
+length (a success that searched the house first scores little nDTW); the mean over the failures at
+the limit of the best nDTW any prefix of their path had (did they follow the route before they got
+lost?), and nDTW and SR had every path been cut at step K of ``CUTS`` (as if the agent had stopped
+there, ``vln.metrics.NDTWTracker`` step by step against the split's dense ``_gt`` locations).
 """
 
 from __future__ import annotations
@@ -34,6 +37,7 @@ from omegaconf import OmegaConf
 
 from vln.experiment import EPISODES
 from vln.io import read_jsonl
+from vln.metrics import NDTWTracker
 from vln.plugins.envs.rooms.dataset import dataset_dir, spec_from_config
 from vln.plugins.envs.rooms.house import House, load_sidecar
 from vln.plugins.envs.rooms.labels import first_turn
@@ -41,6 +45,7 @@ from vln.plugins.envs.vlnce.episodes import read_json_gz
 
 SUCCESS_RADIUS = 3.0
 HELD_STEPS = 200
+CUTS = (60, 100, 150, 200, 300)
 
 
 def _followed(reference: np.ndarray, path: np.ndarray, tolerance: float = 1.0) -> float:
@@ -104,9 +109,11 @@ def analyse(run: Path, split: str) -> dict[str, float]:
         goal = _goal(e)
         if not any(np.linalg.norm(goal - g) < 1e-3 for g in goals_of_start[_start(e)]):
             goals_of_start[_start(e)].append(goal)
+    dense = read_json_gz(data_root / "episodes" / split / f"{split}_gt.json.gz")
     rows = [r for r in read_jsonl(run / EPISODES) if r["split"] == split]
     success, wrong_goal, any_goal, followed, n_goals, limit, held = [], [], [], [], [], [], []
-    rooms_match, first_leg, ndtw = [], [], []
+    rooms_match, first_leg, ndtw, best_prefix = [], [], [], []
+    cut: dict[int, list[tuple[float, bool]]] = {k: [] for k in CUTS}
     houses: dict[str, House] = {}
     reached_by_start: dict[tuple, list[int]] = defaultdict(list)
     for r in rows:
@@ -135,6 +142,12 @@ def analyse(run: Path, split: str) -> dict[str, float]:
         rooms_match.append(_rooms(house, path) == _rooms(house, reference))
         first_leg.append(_first_leg_kept(path, reference))
         ndtw.append(r["metrics"]["ndtw"])
+        tracker = NDTWTracker(dense[str(r["episode_id"])]["locations"], SUCCESS_RADIUS)
+        prefix = [tracker.add(q) for q in path]
+        if limit[-1]:
+            best_prefix.append(max(prefix))
+        for k in CUTS:
+            cut[k].append((prefix[min(k, len(prefix)) - 1], ok and len(prefix) <= k))
     fails = max(1, len(rows) - sum(success))
     ndtw, success, limit = np.array(ndtw), np.array(success), np.array(limit)
     lengths = np.array([r["metrics"]["pl"] for r in rows])
@@ -156,6 +169,8 @@ def analyse(run: Path, split: str) -> dict[str, float]:
         "of stopped failures": _mean(ndtw[~success & ~limit]),
         "of failures at the limit": _mean(ndtw[limit]),
         "successes' path length (median)": _median(lengths[success]),
+        "best prefix of failures at the limit": _mean(np.array(best_prefix)),
+        **{f"cut at {k}: nDTW, SR": "{:.3f}, {:.3f}".format(*np.mean(cut[k], axis=0)) for k in CUTS},
     }
 
 
