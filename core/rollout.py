@@ -587,8 +587,6 @@ def returns_to_go(rewards: torch.Tensor, valid: torch.Tensor, gamma: float = 1.0
     """(T, B) Σ_{t' >= t} γ^(t'-t) r_t' within each episode (padding contributes 0 and gets 0): what
     a policy gradient reinforces each action by."""
     rewards = rewards * valid
-    if gamma == 1.0:
-        return rewards.flip(0).cumsum(0).flip(0) * valid
     out = torch.zeros_like(rewards)
     running = torch.zeros_like(rewards[0])
     for t in range(rewards.shape[0] - 1, -1, -1):

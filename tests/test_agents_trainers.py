@@ -204,7 +204,8 @@ class KillAt(ListLogger):
 
 # iteration 1, epoch 1: resumes after a round and an epoch; with rl_weight the critic (in the
 # checkpoint) sets the policy gradient of the resumed updates
-@pytest.mark.parametrize("kill_step, rl_weight", [(10, 0.0), (10, 1.0)])
+@pytest.mark.parametrize("rl_weight", [0.0, 1.0])
+@pytest.mark.parametrize("kill_step", [10])
 def test_a_killed_run_resumes_to_the_uninterrupted_result(tmp_path, kill_step, rl_weight):
     benchmark = TinyNav(train=24, val=8)
 

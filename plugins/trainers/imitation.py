@@ -326,6 +326,7 @@ class Learner:
         self.policy = ctx.policy.to(self.device)
         self.aux_tasks = {n: t.to(self.device) for n, t in ctx.aux_tasks.items()}
         self.rl_weight = float(cfg.get("rl_weight", 0.0))
+        self.rl_gamma = float(cfg.get("rl_gamma", 1.0))
         self.critic = Critic(int(self.policy.belief_size)).to(self.device) if self.rl_weight > 0 else None
         critics = [self.critic] if self.critic is not None else []
         self.optimizer = adam([self.policy, *self.aux_tasks.values(), *critics], float(cfg.lr), name)
@@ -408,15 +409,15 @@ class Learner:
             total = total + loss
             logs[f"loss/{name}"] = float(loss.detach())
         if self.critic_model is not None:  # fitted from round 0 on; the term needs the policy's own steps
-            returns = returns_to_go(batch.rewards, batch.valid, float(self.cfg.get("rl_gamma", 1.0)))
+            returns = returns_to_go(batch.rewards, batch.valid, self.rl_gamma)
             value = self.critic_model(out.belief)
             critic_loss = F.mse_loss(value[batch.valid], returns[batch.valid].float())
             total = total + critic_loss
             logs["loss/critic"] = float(critic_loss.detach())
-            own = batch.extras["own"] > 0 if "own" in batch.extras else None
-            if own is not None and bool(own.any()):
-                pg = policy_gradient_loss(out.logits, batch.actions, returns - value, batch.extras["logp"],
-                                          own & batch.valid)
+            own = (batch.extras["own"] > 0) & batch.valid  # every collected episode marks its own steps
+            if bool(own.any()):
+                advantages = returns - value
+                pg = policy_gradient_loss(out.logits, batch.actions, advantages, batch.extras["logp"], own)
                 total = total + self.rl_weight * pg
                 logs["loss/policy_gradient"] = float(pg.detach())
         if not bool(torch.isfinite(total)):
