@@ -39,6 +39,13 @@ eval:
   # after the other in this process
   processes: 2
   deterministic: true
+  # Not VLN-CE's: STOP once the odometry of the executed actions says the agent's last N steps
+  # forward all ended within circling_radius m of where it stands (vln.circling): a lost agent
+  # stops rather than circling to the step limit. null = 30 where the benchmark walks and turns
+  # (env=rooms, env=vlnce), off elsewhere; 0 = off (VLN-CE's greedy decoding). Chosen on val_seen:
+  # docs/agents.md, "Stopping when circling".
+  stop_when_circling: null
+  circling_radius: 1.0
   max_episodes: null
 
 # --- scale-out (vln.distributed, vln.preemption; owned by the scale-out developer) ---

@@ -19,6 +19,7 @@ from typing import Any
 import torch
 
 from vln import distributed, preemption
+from vln.circling import CirclingStop
 from vln.errors import UserError
 from vln.io import atomic_write_text
 from vln.metrics import summarize
@@ -28,14 +29,15 @@ from vln.seeding import seed_everything
 
 
 def evaluate(policy: Any, benchmark: Any, split: str, *, num_envs: int = 1, async_envs: bool = True,
-             deterministic: bool = True,
+             deterministic: bool = True, circling: CirclingStop | None = None,
              max_episodes: int | None = None, seed: int = 0, stop_checks: int = 0,
              save: Callable[[], Any] | None = None, bar: Any = None
              ) -> tuple[dict[str, float], list[dict[str, Any]]]:
     """Aggregate metrics (mean of each, ``vln.metrics.summarize``) and records in split order.
 
     Sampled decoding (``deterministic=False``) draws from a generator seeded with ``seed``, so it
-    repeats too. Records: episode_id, instruction_id, metrics, path, steps.
+    repeats too. ``circling``: STOP once the agent circles (``vln.circling``, ``eval.stop_when_circling``).
+    Records: episode_id, instruction_id, metrics, path, steps.
 
     After each of the first ``stop_checks`` episodes a stop signal ends the run
     (``vln.preemption.check(save)``), so that a signal during minutes of evaluation is heeded
@@ -61,7 +63,8 @@ def evaluate(policy: Any, benchmark: Any, split: str, *, num_envs: int = 1, asyn
     try:
         with nullcontext(bar) if bar is not None else progress(total, f"eval {split}") as bar:
             for i, k, episode in run_episodes(policy, envs, quotas, deterministic=deterministic,
-                                              generator=generator, seed=seed, keep_obs=False):
+                                              generator=generator, seed=seed, keep_obs=False,
+                                              circling=circling):
                 index = i + k * num_envs
                 info = episode.infos[0]
                 expected = str(episodes[index].episode_id)

@@ -33,6 +33,7 @@ import numpy as np
 import torch
 from gymnasium.vector import AutoresetMode
 
+from vln.circling import CirclingStop
 from vln.errors import UserError
 
 EXPERT_KEY = "expert_action"  # info key of the expert's action; obs key for policies with uses_expert
@@ -426,8 +427,8 @@ def run_episodes(policy: Any, envs: gymnasium.vector.VectorEnv, quotas: Sequence
                  deterministic: bool = False, generator: torch.Generator | None = None,
                  seed: int | None = None, keep_obs: bool = True, keep_step_infos: bool = False,
                  encode_obs: Callable[[dict[str, torch.Tensor]], dict[str, torch.Tensor]] | None = None,
-                 detour: float = 0.0, detours: Sequence[Sequence[int]] = ()
-                 ) -> Iterator[tuple[int, int, Rollout]]:
+                 detour: float = 0.0, detours: Sequence[Sequence[int]] = (),
+                 circling: CirclingStop | None = None) -> Iterator[tuple[int, int, Rollout]]:
     """Play ``quotas[i]`` episodes on sub-environment i; yield ``(i, k, episode)`` as each k-th ends.
 
     ``beta`` is the probability of executing the expert's action instead of the policy's (teacher
@@ -445,6 +446,9 @@ def run_episodes(policy: Any, envs: gymnasium.vector.VectorEnv, quotas: Sequence
     the expert's own paths never show: a turn and a few steps forward off the route meet a door
     jamb or a wall, and the stored episodes hold those blocked steps labelled with the expert's way
     back. Episodes record what was executed.
+
+    ``circling`` (evaluation's ``eval.stop_when_circling``) makes the policy's action STOP once
+    the odometry of the executed actions says it is circling (``vln.circling``).
     """
     N = envs.num_envs
     if len(quotas) != N:
@@ -483,6 +487,7 @@ def run_episodes(policy: Any, envs: gymnasium.vector.VectorEnv, quotas: Sequence
     not_done = torch.zeros(N, dtype=torch.bool, device=device)
     pending = np.zeros(N, dtype=bool)  # NEXT_STEP: this sub-env resets (ignoring its action) next step
     scripts: list[list[int]] = [[] for _ in range(N)]  # what is left of each sub-env's detour
+    odometry = circling.initial_state(N, device) if circling is not None else None
 
     while any(current[i] is not None or (pending[i] and remaining[i] > 0) for i in range(N)):
         recorded = obs
@@ -507,18 +512,21 @@ def run_episodes(policy: Any, envs: gymnasium.vector.VectorEnv, quotas: Sequence
                 obs_t[EXPERT_KEY] = experts
             with torch.no_grad():
                 out = policy.step(obs_t, instruction, state, prev_action, not_done)
-            state = out.state
+            state, logits = out.state, out.logits
+            if circling is not None:
+                odometry, circles = circling.update(odometry, prev_action, obs_t.get("blocked"), not_done)
+                logits = circling.apply(logits, circles)
             if deterministic:
-                actions = out.logits.argmax(-1)
+                actions = logits.argmax(-1)
             else:
-                probs = torch.softmax(out.logits.float(), -1)
+                probs = torch.softmax(logits.float(), -1)
                 actions = torch.multinomial(probs, 1, generator=generator).squeeze(-1)
             use_expert = torch.zeros(N, dtype=torch.bool, device=device)
             if beta > 0.0:
                 use_expert = torch.rand(N, generator=generator).to(device) < beta
                 actions = torch.where(use_expert & (experts >= 0), experts, actions)
             own = [False] * N if deterministic else (~(use_expert & (experts >= 0))).tolist()
-            logp = torch.log_softmax(out.logits.float(), -1).gather(-1, actions[:, None]).squeeze(-1).tolist()
+            logp = torch.log_softmax(logits.float(), -1).gather(-1, actions[:, None]).squeeze(-1).tolist()
         if detour > 0.0:
             starts = (torch.rand(N, generator=generator) < detour).tolist()
             picks = torch.randint(len(detours), (N,), generator=generator).tolist()
