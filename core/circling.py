@@ -33,13 +33,13 @@ def from_config(cfg: Any, benchmark: Any) -> CirclingStop | None:
     with the benchmark's step length and turn angle; 0 = off; null = DEFAULT_MOVES where the
     benchmark walks in steps and turns (env=rooms, env=vlnce), off elsewhere (env=blocks)."""
     settings = getattr(benchmark, "settings", None)
-    walks = hasattr(settings, "forward_step") and {"MOVE_FORWARD", "TURN_LEFT"} <= set(benchmark.action_names)
+    walks = hasattr(settings, "forward_step")
     moves = cfg.get("stop_when_circling")
     if moves is None:
         moves = DEFAULT_MOVES if walks else 0
     if int(moves) == 0:
         return None
-    if not hasattr(settings, "forward_step"):
+    if not walks:
         raise UserError(f"eval.stop_when_circling needs a benchmark that walks in steps and turns "
                         f"(env=rooms, env=vlnce), not {benchmark.name}; set eval.stop_when_circling=0")
     return CirclingStop(int(moves), float(cfg.circling_radius), action_names=benchmark.action_names,
@@ -75,10 +75,9 @@ class CirclingStop:
         if blocked is None:
             raise UserError("eval.stop_when_circling needs the environment's 'blocked' observation "
                             "(env=rooms, env=vlnce); set eval.stop_when_circling=0")
-        fresh = self.initial_state(prev_action.shape[0], prev_action.device)
         keep = not_done[:, None]
-        pose = torch.where(keep, state["pose"], fresh["pose"])
-        trail = torch.where(keep[:, :, None], state["trail"], fresh["trail"])
+        pose = torch.where(keep, state["pose"], 0.0)
+        trail = torch.where(keep[:, :, None], state["trail"], math.nan)
         going = not_done & (prev_action == self.forward)
         moved = going & ~blocked.bool()
         turn = (prev_action == self.left).float() - (prev_action == self.right).float()
