@@ -130,7 +130,7 @@ def worker(args: argparse.Namespace) -> None:
     with tempfile.TemporaryDirectory() as run_dir:
         ctx = TrainContext(cfg=cfg, benchmark=benchmark, policy=policy, aux_tasks={}, logger=MultiLogger([]),
                            run_dir=Path(run_dir), checkpoints=CheckpointManager(run_dir), seed=0)
-        learner = Learner(ctx, cfg.trainer, "benchmark")
+        learner = Learner(ctx, cfg.trainer, "benchmark", args.updates + 2)
 
         def batch(u: int) -> Rollout:
             return Rollout.cat([episodes[(u * args.batch + i) % len(episodes)] for i in range(args.batch)])

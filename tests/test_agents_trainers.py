@@ -98,6 +98,21 @@ def test_imitation_loss_decreases_and_checkpoints_every_epoch(tmp_path):
                                                                      "iteration": 0, "epoch": 6, "batch": 0}
 
 
+def test_a_cosine_schedule_takes_the_rate_from_lr_to_zero_over_the_run(tmp_path):
+    logger = ListLogger()
+    _dagger(lr=1e-3, lr_schedule="cosine", detour=0.0).fit(
+        make_ctx(tmp_path, build_policy("seq2seq"), TinyNav(train=16), logger=logger))
+    rates = logger.series("lr")
+    assert len(rates) == 2 * 2 + 2 * 4  # round 0: 2 epochs of 8 episodes, round 1 of 16, batches of 4
+    assert rates == pytest.approx([1e-3 * 0.5 * (1 + math.cos(math.pi * k / 12)) for k in range(12)])
+    constant = ListLogger()
+    _dagger(lr=1e-3, detour=0.0).fit(make_ctx(tmp_path / "c", build_policy("seq2seq"), TinyNav(train=16),
+                                              logger=constant))
+    assert constant.series("lr") == [1e-3] * 12
+    with pytest.raises(UserError, match="trainer.lr_schedule must be constant or cosine, got 'step'"):
+        _dagger(lr_schedule="step").fit(make_ctx(tmp_path / "s", build_policy("seq2seq"), TinyNav(train=16)))
+
+
 def test_dagger_aggregates_rounds_with_decaying_beta(tmp_path):
     benchmark = TinyNav(train=32)
     logger = ListLogger()
@@ -203,10 +218,11 @@ class KillAt(ListLogger):
 
 
 # iteration 1, epoch 1: resumes after a round and an epoch; with rl_weight the critic (in the
-# checkpoint) sets the policy gradient of the resumed updates
-@pytest.mark.parametrize("rl_weight", [0.0, 1.0])
+# checkpoint) sets the policy gradient of the resumed updates; with the cosine schedule the
+# checkpoint says where the rate stood
+@pytest.mark.parametrize("rl_weight, lr_schedule", [(0.0, "constant"), (1.0, "constant"), (0.0, "cosine")])
 @pytest.mark.parametrize("kill_step", [10])
-def test_a_killed_run_resumes_to_the_uninterrupted_result(tmp_path, kill_step, rl_weight):
+def test_a_killed_run_resumes_to_the_uninterrupted_result(tmp_path, kill_step, rl_weight, lr_schedule):
     benchmark = TinyNav(train=24, val=8)
 
     def run(run_dir, logger, resume, seed=0):
@@ -214,7 +230,7 @@ def test_a_killed_run_resumes_to_the_uninterrupted_result(tmp_path, kill_step, r
         aux = {"noisy": NoisyAux(policy.belief_size)}
         torch.manual_seed(123)  # what seed_everything does before fit in vln.experiment
         ctx = make_ctx(run_dir, policy, benchmark, resume=resume, aux_tasks=aux, logger=logger)
-        _dagger(rl_weight=rl_weight).fit(ctx)
+        _dagger(rl_weight=rl_weight, lr_schedule=lr_schedule).fit(ctx)
         return policy, aux["noisy"]
 
     whole, whole_aux = run(tmp_path / "a", ListLogger(), resume=False)

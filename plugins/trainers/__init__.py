@@ -19,6 +19,8 @@ class ImitationConfig:
     epochs: int = 15
     batch_size: int = 5  # episodes per update (VLN-CE 5; the thesis 1)
     lr: float = 2.5e-4  # Adam
+    # constant (VLN-CE's) or cosine: the rate falls from lr to 0 over the run's updates
+    lr_schedule: str = "constant"
     num_episodes: int = 0  # expert episodes to collect; 0 = every training episode once
     inflection_weight: float = 3.2  # R2R 3.2, RxR 1.9; 1.0 turns inflection weighting off
     grad_clip: float = 0.0  # max gradient norm; 0 = no clipping
@@ -52,6 +54,7 @@ class DaggerConfig:
     # default run's from-scratch CNN at 1e-3 starts to use the instruction within the budget
     # (val_unseen SR 0.25 vs 0.21, blanked 0.14: docs/agents.md).
     lr: float = 1e-3
+    lr_schedule: str = "constant"  # as imitation's
     inflection_weight: float = 3.2
     grad_clip: float = 0.0
     # eight environments in the trainer's process: the policy acts on their frames as one batch, so

@@ -17,7 +17,14 @@ from typing import Any
 
 from vln.errors import UserError
 from vln.interfaces import TrainContext
-from vln.plugins.trainers.imitation import Aggregate, Learner, check_detour, collect_dataset, episode_summary
+from vln.plugins.trainers.imitation import (
+    Aggregate,
+    Learner,
+    check_detour,
+    collect_dataset,
+    episode_summary,
+    num_batches,
+)
 
 
 def beta_schedule(p: float, iteration: int) -> float:
@@ -37,7 +44,9 @@ class DaggerTrainer:
 
     def fit(self, ctx: TrainContext) -> None:
         cfg = self.cfg
-        learner = Learner(ctx, cfg, "dagger")
+        updates = int(cfg.epochs) * sum(num_batches(int(cfg.update_size) * (i + 1), int(cfg.batch_size))
+                                        for i in range(int(cfg.iterations)))
+        learner = Learner(ctx, cfg, "dagger", updates)
         iteration, epoch = learner.position["iteration"], learner.position["epoch"]
         if epoch >= int(cfg.epochs):  # the checkpoint closed an iteration: the next one starts
             iteration, epoch = iteration + 1, 0

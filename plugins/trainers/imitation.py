@@ -32,6 +32,7 @@ import bisect
 import contextlib
 import inspect
 import json
+import math
 import shutil
 from collections.abc import Callable, Sequence
 from pathlib import Path
@@ -298,6 +299,12 @@ def episode_summary(episodes: Aggregate, prefix: str) -> dict[str, float]:
 BUCKET = 16  # batches per block whose episodes are sorted by length
 
 
+def num_batches(num_episodes: int, batch_size: int) -> int:
+    """How many batches ``length_buckets`` makes of ``num_episodes`` (a schedule's length)."""
+    block = batch_size * BUCKET
+    return (num_episodes // block) * BUCKET + math.ceil((num_episodes % block) / batch_size)
+
+
 def length_buckets(rng: np.random.Generator, episodes: Sequence[Rollout],
                    batch_size: int) -> list[np.ndarray]:
     """A shuffled epoch in batches of episodes of similar length (VLN-CE's block shuffle).
@@ -320,7 +327,7 @@ def length_buckets(rng: np.random.Generator, episodes: Sequence[Rollout],
 class Learner:
     """Optimizer, RNG, position and checkpoints of a supervised run over stored episodes."""
 
-    def __init__(self, ctx: TrainContext, cfg: Any, name: str) -> None:
+    def __init__(self, ctx: TrainContext, cfg: Any, name: str, total_updates: int) -> None:
         self.ctx, self.cfg, self.name = ctx, cfg, name
         self.device = torch.device(ctx.device)
         self.policy = ctx.policy.to(self.device)
@@ -331,6 +338,7 @@ class Learner:
         critics = [self.critic] if self.critic is not None else []
         self.optimizer = adam([self.policy, *self.aux_tasks.values(), *critics], float(cfg.lr), name)
         self.params = [p for group in self.optimizer.param_groups for p in group["params"]]
+        self.scheduler: torch.optim.lr_scheduler.LambdaLR | None = None
         self.model = distributed.wrap(self.policy)  # DDP over several processes, the policy over one
         self.aux_models = {n: distributed.wrap(t) for n, t in self.aux_tasks.items()}
         self.critic_model = distributed.wrap(self.critic) if self.critic is not None else None
@@ -340,7 +348,22 @@ class Learner:
         self.position = {"iteration": 0, "epoch": 0, "batch": 0}  # the next update to run
         self.entropy_coef = fusion_entropy_coef(ctx.cfg)
         self._pass_valid = "valid" in inspect.signature(self.policy.sequence).parameters
+        self.schedule(total_updates)
         self.resume()
+
+    def schedule(self, total_updates: int) -> None:
+        """``lr_schedule`` over a run of ``total_updates`` (called before ``resume``, which
+        restores where the schedule stood). With cosine the rate falls from ``lr`` to 0 by the last
+        update: the default run's val_unseen SR rose on each of five seeds, its nDTW did not (docs/agents.md,
+        "Averaged weights, a cosine schedule")."""
+        name = str(self.cfg.get("lr_schedule", "constant"))
+        if name == "constant":
+            return
+        if name != "cosine":
+            raise UserError(f"trainer.lr_schedule must be constant or cosine, got {name!r}")
+        total = max(1, int(total_updates))
+        self.scheduler = torch.optim.lr_scheduler.LambdaLR(
+            self.optimizer, lambda step: 0.5 * (1.0 + math.cos(math.pi * min(step / total, 1.0))))
 
     # -- checkpoints ------------------------------------------------------------------------------
 
@@ -357,6 +380,8 @@ class Learner:
         if self.critic is not None:
             load_weights(self.critic, state["critic"], latest)
         self.optimizer.load_state_dict(state["optimizer"])
+        if self.scheduler is not None:
+            self.scheduler.load_state_dict(state["scheduler"])
         trainer = state["trainer"]
         if trainer.get("name") != self.name:
             raise UserError(f"resume: the checkpoint {latest} was written by trainer {trainer.get('name')}, "
@@ -374,6 +399,7 @@ class Learner:
             "aux": {n: t.state_dict() for n, t in self.aux_tasks.items()},
             **({"critic": self.critic.state_dict()} if self.critic is not None else {}),
             "optimizer": self.optimizer.state_dict(),
+            **({"scheduler": self.scheduler.state_dict()} if self.scheduler is not None else {}),
             "trainer": {"name": self.name, "step": self.step, **self.position},
             "rng": {"torch": torch.get_rng_state(), "numpy": self.rng.bit_generator.state,
                     "numpy_epoch": self.epoch_rng, "numpy_global": list(np.random.get_state())},
@@ -432,6 +458,9 @@ class Learner:
             norm = torch.nn.utils.clip_grad_norm_(self.params, float(self.cfg.grad_clip))
             logs["grad_norm"] = float(norm)
         self.optimizer.step()
+        logs["lr"] = float(self.optimizer.param_groups[0]["lr"])
+        if self.scheduler is not None:
+            self.scheduler.step()
         logs["loss/total"] = float(total.detach())
         return logs
 
@@ -510,10 +539,10 @@ class ImitationTrainer:
 
     def fit(self, ctx: TrainContext) -> None:
         cfg = self.cfg
-        learner = Learner(ctx, cfg, "imitation")
+        count = int(cfg.num_episodes) or len(ctx.benchmark.episodes(ctx.benchmark.train_split))
+        learner = Learner(ctx, cfg, "imitation", int(cfg.epochs) * num_batches(count, int(cfg.batch_size)))
         if learner.position["epoch"] >= int(cfg.epochs):
             return
-        count = int(cfg.num_episodes) or len(ctx.benchmark.episodes(ctx.benchmark.train_split))
         episodes = collect_dataset(ctx, cfg, iteration=0, beta=1.0, num_episodes=count,
                                    description="teacher forcing: expert episodes", save=learner.save)
         learner.pretrain_room_head(episodes)
