@@ -358,7 +358,7 @@ def test_progress_monitor_and_aux_tasks_add_to_the_loss(tmp_path):
 def test_batches_group_similar_lengths_and_cover_the_epoch_once():
     import numpy as np
 
-    from vln.plugins.trainers.imitation import length_buckets
+    from vln.plugins.trainers.imitation import length_buckets, num_batches
 
     class Lengths(list):
         @property
@@ -375,6 +375,8 @@ def test_batches_group_similar_lengths_and_cover_the_epoch_once():
     assert spread < 0.5 * random_spread
     again = length_buckets(np.random.default_rng(1), episodes, 4)
     assert all(np.array_equal(a, b) for a, b in zip(batches, again, strict=True))
+    for size in (1, 4, 63, 64, 65, 203, 800):  # what a cosine schedule's length is counted by
+        assert num_batches(size, 4) == len(length_buckets(np.random.default_rng(0), Lengths([1] * size), 4))
 
 
 @pytest.mark.parametrize("ablate", [False, True])

@@ -324,6 +324,20 @@ def length_buckets(rng: np.random.Generator, episodes: Sequence[Rollout],
     return [batches[i] for i in rng.permutation(len(batches))]
 
 
+def lr_scheduler(optimizer: torch.optim.Optimizer, name: str,
+                 total_updates: int) -> torch.optim.lr_scheduler.LambdaLR | None:
+    """``trainer.lr_schedule`` over a run of ``total_updates``: None for constant; with cosine the
+    rate falls from ``lr`` to 0 by the last update (the default run's val_unseen SR rose on each of
+    five seeds, its nDTW did not: docs/agents.md, "Averaged weights, a cosine schedule")."""
+    if name == "constant":
+        return None
+    if name != "cosine":
+        raise UserError(f"trainer.lr_schedule must be constant or cosine, got {name!r}")
+    total = max(1, int(total_updates))
+    return torch.optim.lr_scheduler.LambdaLR(
+        optimizer, lambda step: 0.5 * (1.0 + math.cos(math.pi * min(step / total, 1.0))))
+
+
 class Learner:
     """Optimizer, RNG, position and checkpoints of a supervised run over stored episodes."""
 
@@ -338,7 +352,7 @@ class Learner:
         critics = [self.critic] if self.critic is not None else []
         self.optimizer = adam([self.policy, *self.aux_tasks.values(), *critics], float(cfg.lr), name)
         self.params = [p for group in self.optimizer.param_groups for p in group["params"]]
-        self.scheduler: torch.optim.lr_scheduler.LambdaLR | None = None
+        self.scheduler = lr_scheduler(self.optimizer, str(cfg.lr_schedule), total_updates)
         self.model = distributed.wrap(self.policy)  # DDP over several processes, the policy over one
         self.aux_models = {n: distributed.wrap(t) for n, t in self.aux_tasks.items()}
         self.critic_model = distributed.wrap(self.critic) if self.critic is not None else None
@@ -348,22 +362,7 @@ class Learner:
         self.position = {"iteration": 0, "epoch": 0, "batch": 0}  # the next update to run
         self.entropy_coef = fusion_entropy_coef(ctx.cfg)
         self._pass_valid = "valid" in inspect.signature(self.policy.sequence).parameters
-        self.schedule(total_updates)
         self.resume()
-
-    def schedule(self, total_updates: int) -> None:
-        """``lr_schedule`` over a run of ``total_updates`` (called before ``resume``, which
-        restores where the schedule stood). With cosine the rate falls from ``lr`` to 0 by the last
-        update: the default run's val_unseen SR rose on each of five seeds, its nDTW did not (docs/agents.md,
-        "Averaged weights, a cosine schedule")."""
-        name = str(self.cfg.get("lr_schedule", "constant"))
-        if name == "constant":
-            return
-        if name != "cosine":
-            raise UserError(f"trainer.lr_schedule must be constant or cosine, got {name!r}")
-        total = max(1, int(total_updates))
-        self.scheduler = torch.optim.lr_scheduler.LambdaLR(
-            self.optimizer, lambda step: 0.5 * (1.0 + math.cos(math.pi * min(step / total, 1.0))))
 
     # -- checkpoints ------------------------------------------------------------------------------
 
