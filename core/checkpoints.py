@@ -129,10 +129,14 @@ def load_weights(module: Any, weights: dict[str, Any], source: str | os.PathLike
         where = ""
         if shapes:
             where = f" (first: {shapes[0]}, saved {shape(weights[shapes[0]])}, built {shape(own[shapes[0]])})"
+        def first(keys: Any) -> str:  # a default that grew a component shows here by name
+            return f" (first: {sorted(keys)[0]})" if keys else ""
+
         raise UserError(
             f"checkpoint {source}: its weights do not fit the {type(module).__name__} this config builds: "
-            f"{len(shapes)} tensors of another shape{where}, {len(missing)} missing, {len(unexpected)} "
-            "unexpected; use the sizes and components it was trained with"
+            f"{len(shapes)} tensors of another shape{where}, {len(missing)} missing{first(missing)}, "
+            f"{len(unexpected)} unexpected{first(unexpected)}; "
+            "use the sizes and components it was trained with"
         )
 
 

@@ -75,9 +75,10 @@ def test_weights_that_do_not_fit_are_a_one_line_error():
     cases = {
         "2 tensors of another shape \\(first: 0.bias, saved \\(4,\\), built \\(5,\\)\\)":
             torch.nn.Sequential(torch.nn.Linear(3, 5), torch.nn.Linear(4, 2)),
-        "0 tensors of another shape, 2 missing, 0 unexpected":
+        "0 tensors of another shape, 2 missing \\(first: 2.bias\\), 0 unexpected;":
             torch.nn.Sequential(torch.nn.Linear(3, 4), torch.nn.Linear(4, 2), torch.nn.Linear(2, 2)),
-        "0 tensors of another shape, 0 missing, 2 unexpected": torch.nn.Sequential(torch.nn.Linear(3, 4)),
+        "0 tensors of another shape, 0 missing, 2 unexpected \\(first: 1.bias\\);":
+            torch.nn.Sequential(torch.nn.Linear(3, 4)),
     }
     for message, module in cases.items():
         with pytest.raises(UserError, match=f"checkpoint ckpt: .* do not fit the Sequential .*: {message}"):

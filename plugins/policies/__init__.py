@@ -35,7 +35,11 @@ class CMAConfig:
     instruction_hidden_size: int = 64  # per direction of the instruction BiLSTM (VLN-CE 128)
     visual_size: int = 64  # per modality, pooled embedding and attended values
     prev_action_size: int = 32
-    progress_monitor: bool = False
+    # VLN-CE's progress monitor (CMA+PM; off in VLN-CE's defaults): tanh(linear(belief)) regressed
+    # to the fraction of the route travelled. On the embedded benchmark, over seeds 0-4, val_unseen
+    # nDTW 0.485 against 0.473 without and SR >= 0.40 at every seed (docs/agents.md, "The progress
+    # monitor"); the thesis profiles turn it off, as RxR-Habitat's CMA has none.
+    progress_monitor: bool = True
     progress_monitor_alpha: float = 1.0
     ablate_instruction: bool = False
     # Environmental dropout (Tan et al. 2019): while training, each episode loses the same share of

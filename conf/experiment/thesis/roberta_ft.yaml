@@ -25,6 +25,7 @@ policy:
   visual_dropout: ${profile.cma.visual_dropout}
   room_head: ${profile.cma.room_head}
   bump_sensor: ${profile.cma.bump_sensor}
+  progress_monitor: ${profile.cma.progress_monitor}
 trainer:
   num_episodes: ${profile.trainer.num_episodes}
   epochs: ${profile.trainer.epochs}
