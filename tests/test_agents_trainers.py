@@ -90,7 +90,9 @@ def test_imitation_loss_decreases_and_checkpoints_every_epoch(tmp_path):
     losses = logger.series("loss/task")
     assert len(losses) == 6 * 8
     assert sum(losses[-8:]) / 8 < 0.75 * sum(losses[:8]) / 8
-    assert logger.series("loss/total") == losses  # no aux task: the total is the task loss
+    # no aux task: the total is the task loss and the progress monitor's (CMA's default, weight 1)
+    monitor = logger.series("loss/progress_monitor")
+    assert logger.series("loss/total") == pytest.approx([t + m for t, m in zip(losses, monitor, strict=True)])
     assert logger.records[0][1]["collect/sr"] == 1.0  # the expert's episodes
     assert not (tmp_path / DATA_DIR).exists()  # the episodes go once training is over
     ckpt = make_ctx(tmp_path, policy, benchmark).checkpoints
@@ -386,7 +388,9 @@ def test_the_language_probe_sees_when_the_policy_starts_to_read(tmp_path, ablate
     policy whose instruction is blanked loses exactly the same with any instruction."""
     epochs = 3 if ablate else 30
     benchmark = TinyNav(train=64, val=8)
-    policy = build_policy("cma", ablate_instruction=ablate)
+    # VLN-CE's CMA, whose reading README's figures of the probe describe: the progress monitor
+    # (the default) also learns TinyNav, and its run reads later (gain 0.04 at epoch 30)
+    policy = build_policy("cma", ablate_instruction=ablate, progress_monitor=False)
     logger = ListLogger()
     trainer = ImitationTrainer(OmegaConf.structured(ImitationConfig(epochs=epochs, batch_size=4, lr=3e-3)))
     trainer.fit(make_ctx(tmp_path, policy, benchmark, logger=logger))

@@ -47,4 +47,6 @@ def test_cma_trains_with_every_aux_task_and_logs_each_every_update(tiny_plugin, 
         assert all(f"aux/{task}" in record for task in TASKS)
         assert "aux/adp/marginal_kl" in record
         assert ("fusion/entropy" in record) == (fusion == "attention")
-        assert record["loss/total"] == pytest.approx(record["loss/task"] + record["loss/aux"], rel=1e-4)
+        # CMA's progress monitor (on by default, its weight 1) is the third term
+        parts = record["loss/task"] + record["loss/progress_monitor"] + record["loss/aux"]
+        assert record["loss/total"] == pytest.approx(parts, rel=1e-4)
