@@ -126,12 +126,12 @@ def load_weights(module: Any, weights: dict[str, Any], source: str | os.PathLike
     result = None if shapes else module.load_state_dict(weights, strict=False)
     missing, unexpected = (result.missing_keys, result.unexpected_keys) if result else ((), ())
     if shapes or missing or unexpected:
-        where = ""
-        if shapes:
-            where = f" (first: {shapes[0]}, saved {shape(weights[shapes[0]])}, built {shape(own[shapes[0]])})"
         def first(keys: Any) -> str:  # a default that grew a component shows here by name
             return f" (first: {sorted(keys)[0]})" if keys else ""
 
+        where = ""
+        if shapes:
+            where = f" (first: {shapes[0]}, saved {shape(weights[shapes[0]])}, built {shape(own[shapes[0]])})"
         raise UserError(
             f"checkpoint {source}: its weights do not fit the {type(module).__name__} this config builds: "
             f"{len(shapes)} tensors of another shape{where}, {len(missing)} missing{first(missing)}, "
