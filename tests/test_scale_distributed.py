@@ -3,7 +3,6 @@
 import json
 import os
 import pickle
-import socket
 import subprocess
 import sys
 from pathlib import Path
@@ -67,8 +66,9 @@ def _corridor_eval(max_episodes: int | None) -> tuple[dict, list]:
 
 
 def _worker(rank: int, world: int, port: int, out: str) -> None:
+    # the store is the parent's, as torchrun's agent hosts it: rank 0 may exit before rank 1 is done
     os.environ.update(RANK=str(rank), WORLD_SIZE=str(world), LOCAL_RANK=str(rank),
-                      MASTER_ADDR="127.0.0.1", MASTER_PORT=str(port))
+                      MASTER_ADDR="127.0.0.1", MASTER_PORT=str(port), TORCHELASTIC_USE_AGENT_STORE="True")
     torch.set_num_threads(1)
     distributed.init()
     torch.manual_seed(100 + rank)  # different initial weights: DDP must start every rank from rank 0's
@@ -78,18 +78,14 @@ def _worker(rank: int, world: int, port: int, out: str) -> None:
               "keys": sorted(model.state_dict()), "eval": _corridor_eval(None), "eval5": _corridor_eval(5)}
     Path(out, f"rank{rank}.json").write_text(json.dumps(record))
     distributed.barrier()
-
-
-def _free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
+    distributed.shutdown()  # in the worker's own frame, not at interpreter exit
 
 
 @pytest.fixture(scope="module")
 def two_ranks(tmp_path_factory):
     out = tmp_path_factory.mktemp("ddp")
-    torch.multiprocessing.spawn(_worker, args=(2, _free_port(), str(out)), nprocs=2, join=True)
+    store = torch.distributed.TCPStore("127.0.0.1", 0, world_size=2, is_master=True, wait_for_workers=False)
+    torch.multiprocessing.spawn(_worker, args=(2, store.port, str(out)), nprocs=2, join=True)
     return [json.loads((out / f"rank{r}.json").read_text()) for r in range(2)]
 
 

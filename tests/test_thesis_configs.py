@@ -37,6 +37,11 @@ def _compose(overrides: list[str]) -> dict:
         return OmegaConf.to_container(compose("config", overrides=overrides), resolve=True)
 
 
+def _additions(cfg: dict) -> tuple:
+    policy = cfg["policy"]
+    return policy["room_head"], policy["bump_sensor"], policy["progress_monitor"], policy["visual_dropout"]
+
+
 def test_the_sweep_glob_is_exactly_the_table_rows():
     """`experiment=glob(thesis/*)` (Hydra's glob lists a folder's own options only; the CLI expands
     globs into subfolders) selects every row and nothing else."""
@@ -78,8 +83,8 @@ def test_embedded_rows(name, monkeypatch):
     if policy == "cma":
         assert cfg["policy"]["hidden_size"] == 256 and cfg["encoder"]["mode"] == "frozen"
         assert cfg["aux_fusion"] == "attention"
-        # the thesis's CMA is VLN-CE's: neither the default run's room head nor its bump sensor
-        assert (cfg["policy"]["room_head"], cfg["policy"]["bump_sensor"]) == (False, False)
+        # the thesis's CMA is VLN-CE's: none of the default run's additions (conf/thesis/cma.yaml)
+        assert _additions(cfg) == (False, False, False, 0.0)
     if name == "starter":
         assert "VLN_STARTER_CHECKPOINT" in cfg["checkpoint"]  # the error a missing one reports
     if name == "random":
@@ -121,8 +126,7 @@ def test_rxr_rows(name, monkeypatch, tmp_path):
         assert cfg["encoder"]["model"] == {"bert": "bert-base-multilingual-cased",
                                            "roberta": "roberta-large"}[encoder]
     if policy == "cma":
-        assert cfg["policy"]["hidden_size"] == 512
-        assert (cfg["policy"]["room_head"], cfg["policy"]["bump_sensor"]) == (False, False)
+        assert cfg["policy"]["hidden_size"] == 512 and _additions(cfg) == (False, False, False, 0.0)
     if policy == "random":
         assert len(cfg["policy"]["probs"]) == 6  # RxR's action set has LOOK_UP / LOOK_DOWN
 
