@@ -110,6 +110,11 @@ def load_checkpoint(path: str | os.PathLike[str]) -> dict[str, Any]:
         raise UserError(f"checkpoint {path} is truncated or corrupt: {exc}") from None
 
 
+def _first(keys: Any) -> str:
+    """A default that grew a component (a checkpoint from before it) shows by name."""
+    return f" (first: {sorted(keys)[0]})" if keys else ""
+
+
 def load_weights(module: Any, weights: dict[str, Any], source: str | os.PathLike[str]) -> None:
     """``module.load_state_dict(weights)``, with a one-line UserError when they do not fit.
 
@@ -126,16 +131,13 @@ def load_weights(module: Any, weights: dict[str, Any], source: str | os.PathLike
     result = None if shapes else module.load_state_dict(weights, strict=False)
     missing, unexpected = (result.missing_keys, result.unexpected_keys) if result else ((), ())
     if shapes or missing or unexpected:
-        def first(keys: Any) -> str:  # a default that grew a component shows here by name
-            return f" (first: {sorted(keys)[0]})" if keys else ""
-
         where = ""
         if shapes:
             where = f" (first: {shapes[0]}, saved {shape(weights[shapes[0]])}, built {shape(own[shapes[0]])})"
         raise UserError(
             f"checkpoint {source}: its weights do not fit the {type(module).__name__} this config builds: "
-            f"{len(shapes)} tensors of another shape{where}, {len(missing)} missing{first(missing)}, "
-            f"{len(unexpected)} unexpected{first(unexpected)}; "
+            f"{len(shapes)} tensors of another shape{where}, {len(missing)} missing{_first(missing)}, "
+            f"{len(unexpected)} unexpected{_first(unexpected)}; "
             "use the sizes and components it was trained with"
         )
 

@@ -32,10 +32,6 @@ profile:
     hidden_size: 256
     instruction_hidden_size: 64
     visual_size: 64
-    visual_dropout: 0.0      # none, as in RxR-Habitat's CMA (the default run has 0.4: README, Agents)
-    room_head: false        # the thesis's CMA has none (the default run has one: README, Agents)
-    bump_sensor: false      # nor a bump sensor (README, Agents)
-    progress_monitor: false # nor a progress monitor (README, Agents)
   # The thesis's recipe, teacher forcing (trainer=imitation), on a CPU budget: a quarter of the
   # training split collected once by the expert (its raw frames take ~2.5 GB in memory), 3 epochs,
   # batches of 5 (the thesis's batch of 1 was what fit its 8 GB GPU).

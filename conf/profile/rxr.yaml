@@ -29,10 +29,6 @@ profile:
     hidden_size: 512
     instruction_hidden_size: 128
     visual_size: 128
-    visual_dropout: 0.0      # none, as in RxR-Habitat's CMA (the default run has 0.4: README, Agents)
-    room_head: false        # the thesis's CMA has none (the default run has one: README, Agents)
-    bump_sensor: false      # nor a bump sensor (README, Agents)
-    progress_monitor: false # nor a progress monitor (README, Agents)
   trainer:                 # appendix B (= trainer=thesis): every training episode, 15 epochs
     num_episodes: 0
     epochs: 15

@@ -36,10 +36,9 @@ class CMAConfig:
     visual_size: int = 64  # per modality, pooled embedding and attended values
     prev_action_size: int = 32
     # VLN-CE's progress monitor (CMA+PM; off in VLN-CE's defaults): tanh(linear(belief)) regressed
-    # to the fraction of the route travelled. On the embedded benchmark, over seeds 0-4, val_unseen
-    # nDTW 0.485 against 0.473 without and SR >= 0.40 at every seed (docs/agents.md, "Twice the
-    # episodes, a hundred houses, the progress monitor"). The thesis profiles turn it off, as
-    # RxR-Habitat's CMA has none.
+    # to the fraction of the route travelled. On by default because on the embedded benchmark the
+    # agent walks less with it and SR >= 0.40 holds at every seed (README, "The default run on this
+    # machine"); the thesis rows turn it off (conf/thesis/cma.yaml), as RxR-Habitat's CMA has none.
     progress_monitor: bool = True
     progress_monitor_alpha: float = 1.0
     ablate_instruction: bool = False
