@@ -2,8 +2,11 @@
 
 The split is sharded over ``num_envs`` sub-environments (env i plays episodes i, i+N, ...), and
 each sub-environment plays exactly its shard, so the result does not depend on how many processes
-ran it. Each finished episode is checked against the split's episode list: an env that skipped or
-repeated an episode would otherwise bias the means silently.
+ran it. Where the benchmark's envs play an episode by its index (``plays_episode_index``) the
+split is dealt instead: env i starts with episode i and, when done, takes the next one not yet
+dealt, so that none idles while another plays a shard of long episodes; greedy, each episode plays
+as on its shard. Each finished episode is checked against the split's episode list: an env that skipped
+or repeated an episode would otherwise bias the means silently.
 """
 
 from __future__ import annotations
@@ -17,6 +20,7 @@ from pathlib import Path
 from typing import Any
 
 import torch
+from gymnasium.vector import AutoresetMode
 
 from vln import distributed, preemption
 from vln.circling import CirclingStop
@@ -24,7 +28,7 @@ from vln.errors import UserError
 from vln.io import atomic_write_text
 from vln.metrics import summarize
 from vln.progress import progress
-from vln.rollout import make_vector_env, run_episodes
+from vln.rollout import DEALT_KEY, make_vector_env, run_episodes
 from vln.seeding import seed_everything
 
 
@@ -55,8 +59,14 @@ def evaluate(policy: Any, benchmark: Any, split: str, *, num_envs: int = 1, asyn
     records: list[dict[str, Any] | None] = [None] * total
     was_training = policy.training
     policy.eval()
+    # A benchmark whose envs play reset(options={"episode_index": i}) has its split dealt: a
+    # sub-environment that is done takes the next episode (run_episodes' deck).
+    dealing = bool(getattr(benchmark, "plays_episode_index", False))
+    if dealing:
+        quotas = [1] * num_envs
     envs = make_vector_env(benchmark, split, num_envs, seed=seed, shuffle=False,
-                           asynchronous=None if async_envs else False)
+                           asynchronous=None if async_envs else False,
+                           autoreset_mode=AutoresetMode.DISABLED if dealing else AutoresetMode.NEXT_STEP)
     if not getattr(policy, "uses_expert", False):
         envs.set_attr("compute_expert", False)  # VLNCEEnv's expert is a third of a step
     successes, played = 0.0, 0
@@ -64,9 +74,10 @@ def evaluate(policy: Any, benchmark: Any, split: str, *, num_envs: int = 1, asyn
         with nullcontext(bar) if bar is not None else progress(total, f"eval {split}") as bar:
             for i, k, episode in run_episodes(policy, envs, quotas, deterministic=deterministic,
                                               generator=generator, seed=seed, keep_obs=False,
-                                              circling=circling):
-                index = i + k * num_envs
+                                              circling=circling,
+                                              deck=iter(range(num_envs, total)) if dealing else None):
                 info = episode.infos[0]
+                index = int(info.get(DEALT_KEY, i + k * num_envs))
                 expected = str(episodes[index].episode_id)
                 if str(info.get("episode_id")) != expected:
                     raise UserError(f"eval {split}: sub-env {i} played episode {info.get('episode_id')!r} "

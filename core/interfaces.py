@@ -49,7 +49,11 @@ class Benchmark(Protocol):
 
     def make_env(self, split: str, *, rank: int = 0, world: int = 1, seed: int = 0,
                  shuffle: bool = False) -> Any:
-        """A ``gymnasium.Env`` that cycles over episodes ``rank::world`` of ``split`` on each reset."""
+        """A ``gymnasium.Env`` that cycles over episodes ``rank::world`` of ``split`` on each reset.
+
+        A benchmark whose envs also play ``reset(options={"episode_index": i})`` (episode i of the
+        split) says so with a class attribute ``plays_episode_index = True``: evaluation then
+        deals the split's episodes to whichever sub-environment is free."""
         ...
 
 

@@ -36,6 +36,7 @@ from gymnasium.vector import AutoresetMode
 from vln.circling import CirclingStop
 from vln.errors import UserError
 
+DEALT_KEY = "episode_index"  # info key: the split index of an episode a deck dealt (run_episodes)
 EXPERT_KEY = "expert_action"  # info key of the expert's action; obs key for policies with uses_expert
 INSTRUCTION_KEY = "instruction"
 MISSING_EXPERT = -1  # stored where an env gives no expert action (such steps carry no imitation loss)
@@ -261,12 +262,43 @@ def _jsonable(value: Any) -> Any:
 # Vector envs
 
 
+class Pausable(gymnasium.Wrapper):
+    """A sub-environment that, once ``paused``, answers step and reset with its last observation.
+
+    A vector env steps every sub-environment each step, and one that has played its share of a
+    round or an evaluation would go on walking, rendering and resetting into episodes nobody
+    records while the others finish theirs: a fifth to a third of the default run's evaluation
+    steps (benchmarks/README.md, "Training"). Paused, it costs nothing; the policy still gets its
+    last frame in the batch, and the episodes of the others do not change.
+    """
+
+    def __init__(self, env: gymnasium.Env) -> None:
+        super().__init__(env)
+        self.paused = False
+        self._last: Any = None
+
+    def reset(self, **kwargs: Any) -> tuple[Any, dict[str, Any]]:
+        if self.paused:
+            return self._last, {}
+        obs, info = self.env.reset(**kwargs)
+        self._last = obs
+        return obs, info
+
+    def step(self, action: Any) -> tuple[Any, float, bool, bool, dict[str, Any]]:
+        if self.paused:
+            return self._last, 0.0, False, False, {}
+        obs, reward, terminated, truncated, info = self.env.step(action)
+        self._last = obs
+        return obs, reward, terminated, truncated, info
+
+
 def _make_one(benchmark: Any, split: str, rank: int, world: int, seed: int, shuffle: bool) -> Any:
-    return benchmark.make_env(split, rank=rank, world=world, seed=seed, shuffle=shuffle)
+    return Pausable(benchmark.make_env(split, rank=rank, world=world, seed=seed, shuffle=shuffle))
 
 
 def make_vector_env(benchmark: Any, split: str, num_envs: int = 1, *, seed: int = 0, shuffle: bool = False,
-                    asynchronous: bool | None = None) -> gymnasium.vector.VectorEnv:
+                    asynchronous: bool | None = None,
+                    autoreset_mode: AutoresetMode = AutoresetMode.NEXT_STEP) -> gymnasium.vector.VectorEnv:
     """N sub-environments over disjoint shards ``rank::N`` of ``split``; one process each when N > 1.
 
     Sharding (not N copies of the split) is what lets evaluation play every episode exactly once.
@@ -280,9 +312,8 @@ def make_vector_env(benchmark: Any, split: str, num_envs: int = 1, *, seed: int 
     if asynchronous is None:
         asynchronous = num_envs > 1
     if asynchronous:
-        return gymnasium.vector.AsyncVectorEnv(fns, autoreset_mode=AutoresetMode.NEXT_STEP,
-                                               shared_memory=False)
-    return gymnasium.vector.SyncVectorEnv(fns, autoreset_mode=AutoresetMode.NEXT_STEP)
+        return gymnasium.vector.AsyncVectorEnv(fns, autoreset_mode=autoreset_mode, shared_memory=False)
+    return gymnasium.vector.SyncVectorEnv(fns, autoreset_mode=autoreset_mode)
 
 
 def _autoreset_mode(envs: gymnasium.vector.VectorEnv) -> AutoresetMode:
@@ -350,7 +381,7 @@ class _Episode:
 
     def __init__(self, instruction: str, info: dict[str, Any], keep_obs: bool, keep_step_infos: bool) -> None:
         self.instruction = instruction
-        self.start_info = {k: info[k] for k in ("episode_id", "instruction_id") if k in info}
+        self.start_info = {k: info[k] for k in ("episode_id", "instruction_id", DEALT_KEY) if k in info}
         self.keep_obs, self.keep_step_infos = keep_obs, keep_step_infos
         self.obs: dict[str, list[np.ndarray]] = {}
         self.actions: list[int] = []
@@ -428,8 +459,15 @@ def run_episodes(policy: Any, envs: gymnasium.vector.VectorEnv, quotas: Sequence
                  seed: int | None = None, keep_obs: bool = True, keep_step_infos: bool = False,
                  encode_obs: Callable[[dict[str, torch.Tensor]], dict[str, torch.Tensor]] | None = None,
                  detour: float = 0.0, detours: Sequence[Sequence[int]] = (),
-                 circling: CirclingStop | None = None) -> Iterator[tuple[int, int, Rollout]]:
+                 circling: CirclingStop | None = None, deck: Iterator[int] | None = None
+                 ) -> Iterator[tuple[int, int, Rollout]]:
     """Play ``quotas[i]`` episodes on sub-environment i; yield ``(i, k, episode)`` as each k-th ends.
+
+    ``deck`` (sub-environments that reset by hand, ``AutoresetMode.DISABLED``, and play
+    ``reset(options={"episode_index": j})``): after its quota a sub-environment plays the next
+    episode index the deck deals, until it is empty; the index is the episode's info
+    ``episode_index``. Evaluation deals its split so that no sub-environment waits for another
+    that drew the long episodes: each episode plays as it would on its fixed shard.
 
     ``beta`` is the probability of executing the expert's action instead of the policy's (teacher
     forcing at 1, DAgger's mixture in between); at 1 the policy is not run at all. Policies with
@@ -459,9 +497,11 @@ def run_episodes(policy: Any, envs: gymnasium.vector.VectorEnv, quotas: Sequence
     device = _policy_device(policy)
     remaining = list(quotas)
     played = [0] * N
+    paused = [False] * N  # sub-envs done with their quota (``Pausable``; ignored by other envs)
     current: list[_Episode | None] = [None] * N
     rows: list[tuple[torch.Tensor, torch.Tensor] | None] = [None] * N
 
+    envs.set_attr("paused", paused)  # envs reused from a previous call play again
     raw_obs, raw_infos = envs.reset(seed=seed)
     obs, texts = _split_obs(raw_obs)
     infos = _infos(raw_infos, N)
@@ -571,17 +611,34 @@ def run_episodes(policy: Any, envs: gymnasium.vector.VectorEnv, quotas: Sequence
             current[i] = None  # rows[i] stays: an idle sub-env still needs some instruction input
             remaining[i] -= 1
             played[i] += 1
+            if remaining[i] == 0 and deck is None:
+                paused[i] = True
+                envs.set_attr("paused", paused)
             yield i, played[i] - 1, ep.to_rollout()
             if mode == AutoresetMode.SAME_STEP and remaining[i] > 0:
                 starting.append(i)
         if mode == AutoresetMode.DISABLED:
             to_reset = done.copy()  # finished and idle sub-envs alike must be reset by hand
-            if to_reset.any():
-                reset_obs, reset_infos = envs.reset(options={"reset_mask": to_reset})
+            dealt: dict[int, int] = {}
+            if deck is not None:
+                for i in np.flatnonzero(to_reset & (np.asarray(remaining) == 0)):
+                    index = next(deck, None)
+                    if index is None:
+                        paused[i] = True
+                        envs.set_attr("paused", paused)
+                    else:
+                        dealt[int(i)] = index
+                        remaining[i] += 1
+            plain = to_reset.copy()
+            plain[list(dealt)] = False
+            resets = [(plain, {})] if plain.any() else []  # one reset for the undealt, one per dealt
+            resets += [(np.arange(N) == i, {DEALT_KEY: j}) for i, j in dealt.items()]
+            for mask, options in resets:
+                reset_obs, reset_infos = envs.reset(options={"reset_mask": mask, **options})
                 new_obs, texts = _split_obs(reset_obs)
                 reset_list = _infos(reset_infos, N)
-                for i in np.flatnonzero(to_reset):
-                    infos[i] = reset_list[i]
+                for i in np.flatnonzero(mask):
+                    infos[i] = {**reset_list[i], **options}
                     if remaining[i] > 0:
                         starting.append(int(i))
         obs = new_obs
@@ -589,6 +646,7 @@ def run_episodes(policy: Any, envs: gymnasium.vector.VectorEnv, quotas: Sequence
         pending = done.copy() if mode == AutoresetMode.NEXT_STEP else np.zeros(N, dtype=bool)
         not_done = torch.from_numpy(continuing).to(device)
         prev_action = actions
+    envs.set_attr("paused", [False] * N)
 
 
 def returns_to_go(rewards: torch.Tensor, valid: torch.Tensor, gamma: float = 1.0) -> torch.Tensor:

@@ -52,8 +52,10 @@ class TinyNavEnv(gym.Env):
     metadata = {"render_modes": []}
 
     def __init__(self, episodes: list[TinyEpisode], seed: int = 0, shuffle: bool = False,
-                 max_steps: int = 30) -> None:
+                 max_steps: int = 30, split: list[TinyEpisode] | None = None) -> None:
         self.episodes, self.shuffle, self.max_steps = episodes, shuffle, max_steps
+        self.split = split or episodes  # what reset(options={"episode_index": i}) indexes
+        self.steps_taken = 0  # over every episode: what a paused sub-env does not add to
         self.rng = np.random.default_rng(seed)
         self.order = self.rng.permutation(len(episodes)) if shuffle else np.arange(len(episodes))
         self.cursor = 0
@@ -110,10 +112,13 @@ class TinyNavEnv(gym.Env):
 
     def reset(self, *, seed: int | None = None, options: dict | None = None):
         super().reset(seed=seed)
-        self.ep = self.episodes[int(self.order[self.cursor % len(self.episodes)])]
-        self.cursor += 1
-        if self.shuffle and self.cursor % len(self.episodes) == 0:
-            self.order = self.rng.permutation(len(self.episodes))
+        if options and "episode_index" in options:
+            self.ep = self.split[int(options["episode_index"])]
+        else:
+            self.ep = self.episodes[int(self.order[self.cursor % len(self.episodes)])]
+            self.cursor += 1
+            if self.shuffle and self.cursor % len(self.episodes) == 0:
+                self.order = self.rng.permutation(len(self.episodes))
         self.x, self.y, self.h = self.ep.start
         self.steps = 0
         self.blocked = False  # a forward step into the border, as the simulator's bump sensor says
@@ -123,6 +128,7 @@ class TinyNavEnv(gym.Env):
     def step(self, action: int):
         action = int(action)
         self.steps += 1
+        self.steps_taken += 1
         before = (self.x, self.y)
         if action == 1:
             dx, dy = HEADINGS[self.h]
@@ -152,6 +158,7 @@ class TinyNav:
     train_split = "train"
     eval_splits = ("val",)
     table_metrics = ("sr", "ne", "pl")
+    plays_episode_index = True
 
     def __init__(self, train: int = 64, val: int = 12, seed: int = 0, max_steps: int = 30) -> None:
         self.max_steps = max_steps
@@ -163,7 +170,7 @@ class TinyNav:
     def make_env(self, split: str, *, rank: int = 0, world: int = 1, seed: int = 0,
                  shuffle: bool = False) -> TinyNavEnv:
         return TinyNavEnv(self._episodes[split][rank::world], seed=seed, shuffle=shuffle,
-                          max_steps=self.max_steps)
+                          max_steps=self.max_steps, split=self._episodes[split])
 
 
 class TinyWords(nn.Module):

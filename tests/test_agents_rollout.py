@@ -169,6 +169,34 @@ def test_evaluate_plays_every_episode_once_whatever_num_envs():
     assert [r["episode_id"] for r in rec_few] == ["v0", "v1", "v2"]
 
 
+@pytest.mark.parametrize("async_envs", [False, True])
+def test_dealt_episodes_play_as_on_fixed_shards(async_envs):
+    class Shards(TinyNav):
+        plays_episode_index = False
+
+    policy = OraclePolicy(4, 0)  # the expert's episodes, of many lengths: the shards end apart
+    kwargs = {"num_envs": 3, "async_envs": async_envs}
+    dealt, rec_dealt = evaluate(policy, TinyNav(val=11), "val", **kwargs)
+    fixed, rec_fixed = evaluate(policy, Shards(val=11), "val", **kwargs)
+    assert (dealt, rec_dealt) == (fixed, rec_fixed)
+    assert [r["episode_id"] for r in rec_dealt] == [f"v{i}" for i in range(11)]
+    assert len({r["steps"] for r in rec_dealt}) > 2
+
+
+def test_a_sub_env_done_with_its_quota_takes_no_more_steps():
+    benchmark = TinyNav()
+    envs = make_vector_env(benchmark, "train", 2, asynchronous=False)
+    try:
+        played = [(i, ep.num_steps) for i, _, ep in run_episodes(OraclePolicy(4, 0), envs, [1, 4], beta=1.0)]
+        taken = [env.unwrapped.steps_taken for env in envs.envs]
+        again = [i for i, _, _ in run_episodes(OraclePolicy(4, 0), envs, [2, 1], beta=1.0)]  # reused envs
+    finally:
+        envs.close()
+    assert [i for i, _ in played].count(1) == 4
+    assert taken[0] == sum(n for i, n in played if i == 0) < taken[1]
+    assert sorted(again) == [0, 0, 1]
+
+
 def test_sampled_evaluation_repeats_with_its_seed():
     benchmark = TinyNav(val=6)
     policy = build_policy("seq2seq")
@@ -193,6 +221,8 @@ def test_splits_evaluated_in_worker_processes_give_what_one_process_gives():
 
 def test_a_failing_split_in_a_worker_is_a_one_line_error():
     class Shuffling(TinyNav):
+        plays_episode_index = False  # each env's shard in its shuffled order, not what is due
+
         def make_env(self, split, *, rank=0, world=1, seed=0, shuffle=False):
             return super().make_env(split, rank=rank, world=world, seed=seed, shuffle=split == "val")
 

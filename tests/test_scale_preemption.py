@@ -62,7 +62,9 @@ def test_signal_checkpoints_exits_cleanly_and_resume_matches(toy, vln_cli, tmp_p
 
 def test_a_signal_in_evaluation_stops_it_and_resume_evaluates_again(toy, vln_cli, tmp_path, uninterrupted):
     """The final evaluation takes minutes on a real benchmark, longer than a grace period."""
-    stopped = vln_cli("run", *TOY, "env.signal_at_val_episode=3", "hydra.run.dir=b")
+    # two envs of four episodes each: the third an env starts is mid-evaluation (an env done with
+    # its share pauses rather than resetting on)
+    stopped = vln_cli("run", *TOY, "env.signal_at_val_episode=3", "eval.num_envs=2", "hydra.run.dir=b")
     assert stopped.returncode == 0, stopped.stderr
     run = tmp_path / "b"
     record = _results(run)

@@ -168,27 +168,32 @@ def pretrain(policy: Any, episodes: Any, optimizer: torch.optim.Optimizer, *, up
     frames (which the expert acted), rose from an AUC of 0.73 to 0.87 on unseen houses
     (docs/agents.md, "The goal room in view").
     """
-    from vln.rollout import Rollout
-
     head: RoomHead = policy.room_head
     rng = np.random.default_rng(seed)
     loss = torch.zeros(())
     for _ in range(updates):
-        batch = Rollout.cat([episodes[int(i)] for i in rng.choice(len(episodes), size=min(8, len(episodes)),
-                                                                  replace=False)])
-        t, b = batch.valid.nonzero(as_tuple=True)
-        pick = torch.from_numpy(rng.choice(len(t), size=min(frames, len(t)), replace=False))
-        t, b = t[pick], b[pick]
-        text, mask = policy.encode_instruction(batch.instructions)
-        features = head.features(batch.obs["rgb"][t, b])
+        draw = rng.choice(len(episodes), size=min(8, len(episodes)), replace=False)
+        chosen = [episodes[int(i)] for i in draw]
+        # Every frame of the chosen rollouts' episodes (columns), by step and then column (the order
+        # of a padded batch's valid.nonzero()), and the picked ones gathered alone: padding the
+        # rollouts into one batch first was an eighth of an update.
+        columns = [(r, c) for r, ep in enumerate(chosen) for c in range(ep.num_episodes)]
+        lengths = [int(chosen[r].valid[:, c].sum()) for r, c in columns]
+        steps = [(t, j) for t in range(max(lengths)) for j, n in enumerate(lengths) if t < n]
+        picked = [steps[k] for k in rng.choice(len(steps), size=min(frames, len(steps)), replace=False)]
+        frames_at = [(t, *columns[j]) for t, j in picked]
+        starts = [(0, r, c) for r, c in columns]
+        b = torch.tensor([j for _, j in picked])
+        text, mask = policy.encode_instruction([s for ep in chosen for s in ep.instructions])
+        features = head.features(_gather(chosen, "rgb", frames_at))
         words = {}
         if head.first_turn is not None:
-            words.update(turn_logits=head.first(text, mask), first_turn=batch.obs["first_turn"][0])
+            words.update(turn_logits=head.first(text, mask), first_turn=_gather(chosen, "first_turn", starts))
         if head.object_query is not None:
             words.update(object_logits=head.object(features, text[b], mask[b]),
-                         goal_object=batch.obs["goal_object"][t, b])
-        parts = head.losses(head.cell_type(features), head.goal(text, mask),
-                            batch.obs["room_types"][t, b], batch.obs["goal_type"][0], **words)
+                         goal_object=_gather(chosen, "goal_object", frames_at))
+        cells, goal = _gather(chosen, "room_types", frames_at), _gather(chosen, "goal_type", starts)
+        parts = head.losses(head.cell_type(features), head.goal(text, mask), cells, goal, **words)
         loss = sum(parts.values())
         optimizer.zero_grad(set_to_none=True)
         loss.backward()
@@ -203,3 +208,8 @@ def pretrain(policy: Any, episodes: Any, optimizer: torch.optim.Optimizer, *, up
             bar.advance()
             bar.set(loss=float(loss.detach()))
     return float(loss.detach())
+
+
+def _gather(rollouts: list[Any], key: str, at: list[tuple[int, int, int]]) -> Tensor:
+    """Observation ``key`` at (step, rollout, column) of each of ``at``, stacked."""
+    return torch.stack([rollouts[r].obs[key][t, c] for t, r, c in at])

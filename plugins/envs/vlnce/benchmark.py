@@ -32,6 +32,7 @@ log = logging.getLogger(__name__)
 
 class VLNCEBenchmark:
     table_metrics = ("spl", "sr", "ndtw", "pl", "ne", "os", "sdtw")
+    plays_episode_index = True  # its envs play reset(options={"episode_index": i}): evaluation deals
 
     def __init__(self, episodes_dir: str | Path, scenes_dir: str | Path, *, dataset: str = "r2r",
                  settings: SimSettings | None = None, train_split: str = "train",
