@@ -467,7 +467,7 @@ def run_episodes(policy: Any, envs: gymnasium.vector.VectorEnv, quotas: Sequence
     ``reset(options={"episode_index": j})``): after its quota a sub-environment plays the next
     episode index the deck deals, until it is empty; the index is the episode's info
     ``episode_index``. Evaluation deals its split so that no sub-environment waits for another
-    that drew the long episodes: each episode plays as it would on its fixed shard.
+    that drew the long episodes: greedy, each episode plays as on its fixed shard.
 
     ``beta`` is the probability of executing the expert's action instead of the policy's (teacher
     forcing at 1, DAgger's mixture in between); at 1 the policy is not run at all. Policies with

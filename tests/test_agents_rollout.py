@@ -181,6 +181,15 @@ def test_dealt_episodes_play_as_on_fixed_shards(async_envs):
     assert (dealt, rec_dealt) == (fixed, rec_fixed)
     assert [r["episode_id"] for r in rec_dealt] == [f"v{i}" for i in range(11)]
     assert len({r["steps"] for r in rec_dealt}) > 2
+    envs = make_vector_env(TinyNav(val=11), "val", 3, asynchronous=async_envs,
+                           autoreset_mode=AutoresetMode.DISABLED)
+    try:
+        episodes = run_episodes(policy, envs, [1, 1, 1], deck=iter(range(3, 11)))
+        got = [(i, ep.infos[0].get("episode_index", i)) for i, _, ep in episodes]
+    finally:
+        envs.close()
+    assert sorted(j for _, j in got) == list(range(11))
+    assert any(j % 3 != i for i, j in got)  # an env that was free took an episode off its fixed shard
 
 
 def test_a_sub_env_done_with_its_quota_takes_no_more_steps():
