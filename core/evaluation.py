@@ -54,7 +54,6 @@ def evaluate(policy: Any, benchmark: Any, split: str, *, num_envs: int = 1, asyn
     if total < 1:
         raise UserError(f"split '{split}' of {benchmark.name} has no episodes to evaluate")
     num_envs = max(1, min(int(num_envs), total))
-    quotas = [len(range(i, total, num_envs)) for i in range(num_envs)]
     generator = torch.Generator().manual_seed(seed)
     records: list[dict[str, Any] | None] = [None] * total
     was_training = policy.training
@@ -62,8 +61,7 @@ def evaluate(policy: Any, benchmark: Any, split: str, *, num_envs: int = 1, asyn
     # A benchmark whose envs play reset(options={"episode_index": i}) has its split dealt: a
     # sub-environment that is done takes the next episode (run_episodes' deck).
     dealing = bool(getattr(benchmark, "plays_episode_index", False))
-    if dealing:
-        quotas = [1] * num_envs
+    quotas = [1 if dealing else len(range(i, total, num_envs)) for i in range(num_envs)]
     envs = make_vector_env(benchmark, split, num_envs, seed=seed, shuffle=False,
                            asynchronous=None if async_envs else False,
                            autoreset_mode=AutoresetMode.DISABLED if dealing else AutoresetMode.NEXT_STEP)

@@ -502,6 +502,11 @@ def run_episodes(policy: Any, envs: gymnasium.vector.VectorEnv, quotas: Sequence
     rows: list[tuple[torch.Tensor, torch.Tensor] | None] = [None] * N
 
     envs.set_attr("paused", paused)  # envs reused from a previous call play again
+
+    def pause(i: int) -> None:
+        paused[i] = True
+        envs.set_attr("paused", paused)
+
     raw_obs, raw_infos = envs.reset(seed=seed)
     obs, texts = _split_obs(raw_obs)
     infos = _infos(raw_infos, N)
@@ -612,8 +617,7 @@ def run_episodes(policy: Any, envs: gymnasium.vector.VectorEnv, quotas: Sequence
             remaining[i] -= 1
             played[i] += 1
             if remaining[i] == 0 and deck is None:
-                paused[i] = True
-                envs.set_attr("paused", paused)
+                pause(i)
             yield i, played[i] - 1, ep.to_rollout()
             if mode == AutoresetMode.SAME_STEP and remaining[i] > 0:
                 starting.append(i)
@@ -624,8 +628,7 @@ def run_episodes(policy: Any, envs: gymnasium.vector.VectorEnv, quotas: Sequence
                 for i in np.flatnonzero(to_reset & (np.asarray(remaining) == 0)):
                     index = next(deck, None)
                     if index is None:
-                        paused[i] = True
-                        envs.set_attr("paused", paused)
+                        pause(i)
                     else:
                         dealt[int(i)] = index
                         remaining[i] += 1
@@ -646,7 +649,6 @@ def run_episodes(policy: Any, envs: gymnasium.vector.VectorEnv, quotas: Sequence
         pending = done.copy() if mode == AutoresetMode.NEXT_STEP else np.zeros(N, dtype=bool)
         not_done = torch.from_numpy(continuing).to(device)
         prev_action = actions
-    envs.set_attr("paused", [False] * N)
 
 
 def returns_to_go(rewards: torch.Tensor, valid: torch.Tensor, gamma: float = 1.0) -> torch.Tensor:

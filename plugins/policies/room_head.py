@@ -178,7 +178,7 @@ def pretrain(policy: Any, episodes: Any, optimizer: torch.optim.Optimizer, *, up
         # of a padded batch's valid.nonzero()), and the picked ones gathered alone: padding the
         # rollouts into one batch first was an eighth of an update.
         columns = [(r, c) for r, ep in enumerate(chosen) for c in range(ep.num_episodes)]
-        lengths = [int(chosen[r].valid[:, c].sum()) for r, c in columns]
+        lengths = [int(n) for ep in chosen for n in ep.lengths]
         steps = [(t, j) for t in range(max(lengths)) for j, n in enumerate(lengths) if t < n]
         picked = [steps[k] for k in rng.choice(len(steps), size=min(frames, len(steps)), replace=False)]
         frames_at = [(t, *columns[j]) for t, j in picked]
