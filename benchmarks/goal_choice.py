@@ -16,7 +16,9 @@ share of episodes that ran to the step limit without a STOP, and the share that 
 place: the last ``HELD_STEPS`` positions all the same (walking into a door jamb, or turning on the
 spot). And two figures of the route: the share of episodes whose path passes the reference path's
 rooms in order and no others ("rooms match"), with the mean nDTW of those episodes and of the
-others, and the share whose first step forward lies within 45° of the reference path's first leg ("first
+others, where the path leaves the reference's rooms for another (the share of episodes that
+part in a room of four doors or more, the hallway, and elsewhere; the rest match or stop short),
+and the share whose first step forward lies within 45° of the reference path's first leg ("first
 leg": did the agent make the instruction's first turn?). Last, where the nDTW goes: its mean over the
 successes, the failures that stopped and those that ran to the limit, and the successes' median path
 length (a success that searched the house first scores little nDTW); the mean over the failures at
@@ -74,6 +76,17 @@ def _rooms(house: House, path: np.ndarray) -> list[int]:
     return out
 
 
+def _doors_where_parted(house: House, path_rooms: list[int], reference_rooms: list[int]) -> int | None:
+    """How many doors the room has where the path leaves the reference's rooms for another (the
+    last room both passed), None where it never does (the rooms match, or it stops short)."""
+    k = 0
+    while k < min(len(path_rooms), len(reference_rooms)) and path_rooms[k] == reference_rooms[k]:
+        k += 1
+    if k == 0 or k == len(path_rooms):
+        return None
+    return sum(reference_rooms[k - 1] in door.rooms for door in house.doors)
+
+
 def _first_leg_kept(path: np.ndarray, reference: np.ndarray) -> bool:
     """Whether the path's first step forward lies within 45° of the reference's first leg."""
     moved = np.nonzero(np.linalg.norm(path[:, [0, 2]] - path[0, [0, 2]], axis=1) > 0.2)[0]
@@ -112,7 +125,7 @@ def analyse(run: Path, split: str) -> dict[str, float]:
     dense = read_json_gz(data_root / "episodes" / split / f"{split}_gt.json.gz")
     rows = [r for r in read_jsonl(run / EPISODES) if r["split"] == split]
     success, wrong_goal, any_goal, followed, n_goals, limit, held = [], [], [], [], [], [], []
-    rooms_match, first_leg, ndtw, best_prefix = [], [], [], []
+    rooms_match, first_leg, ndtw, best_prefix, parted = [], [], [], [], []
     cut: dict[int, list[tuple[float, bool]]] = {k: [] for k in CUTS}
     houses: dict[str, House] = {}
     reached_by_start: dict[tuple, list[int]] = defaultdict(list)
@@ -139,7 +152,9 @@ def analyse(run: Path, split: str) -> dict[str, float]:
         if e["scene_id"] not in houses:
             houses[e["scene_id"]] = House.from_sidecar(load_sidecar(data_root / "scenes" / e["scene_id"]))
         house = houses[e["scene_id"]]
-        rooms_match.append(_rooms(house, path) == _rooms(house, reference))
+        path_rooms, reference_rooms = _rooms(house, path), _rooms(house, reference)
+        rooms_match.append(path_rooms == reference_rooms)
+        parted.append(_doors_where_parted(house, path_rooms, reference_rooms))
         first_leg.append(_first_leg_kept(path, reference))
         ndtw.append(r["metrics"]["ndtw"])
         tracker = NDTWTracker(dense[str(r["episode_id"])]["locations"], SUCCESS_RADIUS)
@@ -164,6 +179,8 @@ def analyse(run: Path, split: str) -> dict[str, float]:
         "rooms match": float(np.mean(rooms_match)),
         "nDTW where they match": _mean(ndtw[np.array(rooms_match)]),
         "nDTW elsewhere": _mean(ndtw[~np.array(rooms_match)]),
+        "parted in a room of 4+ doors": float(np.mean([d is not None and d >= 4 for d in parted])),
+        "parted elsewhere": float(np.mean([d is not None and d < 4 for d in parted])),
         "first leg": float(np.mean(first_leg)),
         "nDTW of successes": _mean(ndtw[success]),
         "of stopped failures": _mean(ndtw[~success & ~limit]),
