@@ -301,7 +301,8 @@ def make_vector_env(benchmark: Any, split: str, num_envs: int = 1, *, seed: int 
                     autoreset_mode: AutoresetMode = AutoresetMode.NEXT_STEP) -> gymnasium.vector.VectorEnv:
     """N sub-environments over disjoint shards ``rank::N`` of ``split``; one process each when N > 1.
 
-    Sharding (not N copies of the split) is what lets evaluation play every episode exactly once.
+    Sharding (not N copies of the split) is what lets evaluation play every episode exactly once;
+    ``autoreset_mode=DISABLED`` where the caller resets by hand (``run_episodes``' deck).
     Async workers send observations through their pipes, not shared memory: gymnasium 1.4's
     shared-memory path returns a Dict space's ``Text`` entry (the instruction) as padding only.
     """
@@ -622,17 +623,17 @@ def run_episodes(policy: Any, envs: gymnasium.vector.VectorEnv, quotas: Sequence
             if mode == AutoresetMode.SAME_STEP and remaining[i] > 0:
                 starting.append(i)
         if mode == AutoresetMode.DISABLED:
-            to_reset = done.copy()  # finished and idle sub-envs alike must be reset by hand
+            # finished and idle sub-envs alike must be reset by hand
             dealt: dict[int, int] = {}
             if deck is not None:
-                for i in np.flatnonzero(to_reset & (np.asarray(remaining) == 0)):
+                for i in np.flatnonzero(done & (np.asarray(remaining) == 0)):
                     index = next(deck, None)
                     if index is None:
                         pause(i)
                     else:
                         dealt[int(i)] = index
                         remaining[i] += 1
-            plain = to_reset.copy()
+            plain = done.copy()
             plain[list(dealt)] = False
             resets = [(plain, {})] if plain.any() else []  # one reset for the undealt, one per dealt
             resets += [(np.arange(N) == i, {DEALT_KEY: j}) for i, j in dealt.items()]
