@@ -22,6 +22,7 @@ from vln.plugins.trainers.imitation import (
     inflection_weights,
     load_round,
     policy_gradient_loss,
+    stop_weights,
 )
 
 single_thread = pytest.fixture(autouse=True)(one_thread)
@@ -67,6 +68,21 @@ def test_inflection_weights_and_the_per_episode_loss():
     ce0 = torch.nn.functional.cross_entropy(logits[:, 0], expert[:, 0], reduction="none")
     expected = ((w[:, 0] * ce0).sum() / w[:, 0].sum() + math.log(4)) / 2
     assert math.isclose(float(imitation_loss(logits, expert, w)), float(expected), rel_tol=1e-6)
+
+
+def test_the_stop_weight_scales_the_expert_s_stop_labels_in_the_loss(tmp_path):
+    expert = torch.tensor([[1, 2], [0, 1], [-1, 0]])
+    assert torch.equal(stop_weights(expert, 0, 3.0), torch.tensor([[1.0, 1.0], [3.0, 1.0], [1.0, 3.0]]))
+    first = {}
+    for weight in (1.0, 3.0):
+        logger = ListLogger()
+        _dagger(iterations=1, epochs=1, stop_weight=weight, detour=0.0).fit(
+            make_ctx(tmp_path / str(weight), build_policy("seq2seq"), TinyNav(train=8), logger=logger))
+        first[weight] = logger.series("loss/task")[0]
+    # the same seed, episodes and initial weights: only the STOP steps' share of the loss differs
+    assert math.isfinite(first[3.0]) and first[3.0] != pytest.approx(first[1.0])
+    with pytest.raises(UserError, match="trainer.stop_weight must be a finite number > 0, got 0.0"):
+        _dagger(stop_weight=0.0)
 
 
 def test_beta_is_p_to_the_iteration():

@@ -23,6 +23,8 @@ class ImitationConfig:
     lr_schedule: str = "constant"
     num_episodes: int = 0  # expert episodes to collect; 0 = every training episode once
     inflection_weight: float = 3.2  # R2R 3.2, RxR 1.9; 1.0 turns inflection weighting off
+    # Not VLN-CE's: the loss weight of the expert's STOP labels, times inflection's (1 = VLN-CE's)
+    stop_weight: float = 1.0
     grad_clip: float = 0.0  # max gradient norm; 0 = no clipping
     num_envs: int = 1  # environments stepped together for collection; the policy acts on them as a batch
     # True: each environment in its own process (gymnasium AsyncVectorEnv); False: all in the
@@ -56,6 +58,9 @@ class DaggerConfig:
     lr: float = 1e-3
     lr_schedule: str = "constant"  # as imitation's
     inflection_weight: float = 3.2
+    # as imitation's. 3 shortened the paths and raised val_unseen nDTW at seeds 2 and 4, while
+    # val_seen nDTW fell (docs/agents.md, "The STOP label weighted")
+    stop_weight: float = 1.0
     grad_clip: float = 0.0
     # eight environments in the trainer's process: the policy acts on their frames as one batch, so
     # the β = 0.5 round takes half the time (benchmarks/README.md, "Collection")

@@ -20,7 +20,7 @@ from vln.interfaces import TrainContext
 from vln.plugins.trainers.imitation import (
     Aggregate,
     Learner,
-    check_detour,
+    check_config,
     collect_dataset,
     episode_summary,
     num_batches,
@@ -39,7 +39,7 @@ class DaggerTrainer:
         if int(cfg.iterations) < 1 or int(cfg.update_size) < 1:
             raise UserError(f"trainer.iterations and trainer.update_size must be >= 1, got "
                             f"{cfg.iterations} and {cfg.update_size}")
-        check_detour(cfg)
+        check_config(cfg)
         self.cfg = cfg
 
     def fit(self, ctx: TrainContext) -> None:

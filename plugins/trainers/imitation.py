@@ -81,6 +81,16 @@ def inflection_weights(expert_actions: torch.Tensor, valid: torch.Tensor, coef: 
 CLIP = 0.2  # PPO's ε (Schulman et al. 2017)
 
 
+def stop_weights(expert_actions: torch.Tensor, stop: int, coef: float) -> torch.Tensor:
+    """(T, B) factors of the imitation weights: ``coef`` where the expert says STOP, 1 elsewhere.
+
+    An episode has one STOP label among some forty steps, so the loss teaches walking far more than
+    where to end; on the embedded benchmark the agents walk twice the route and nDTW follows path
+    length (docs/agents.md, "The STOP label weighted").
+    """
+    return torch.where(expert_actions == stop, float(coef), 1.0)
+
+
 def policy_gradient_loss(logits: torch.Tensor, actions: torch.Tensor, advantages: torch.Tensor,
                          behaviour_logp: torch.Tensor, own: torch.Tensor) -> torch.Tensor:
     """PPO's clipped surrogate on the (T, B) steps ``own`` marks: each action's advantage (its
@@ -278,11 +288,13 @@ def detours(steps: int) -> list[list[int]]:
     return [[turn] + [MOVE_FORWARD] * steps for turn in (TURN_LEFT, TURN_RIGHT)]
 
 
-def check_detour(cfg: Any) -> None:
+def check_config(cfg: Any) -> None:
     """At construction, so a bad value fails before minutes of collection."""
     if not 0.0 <= float(cfg.detour) <= 1.0 or int(cfg.detour_steps) < 1:
         raise UserError(f"trainer.detour must be in [0, 1] and trainer.detour_steps >= 1, got {cfg.detour} "
                         f"and {cfg.detour_steps}")
+    if not float(cfg.stop_weight) > 0.0 or not math.isfinite(float(cfg.stop_weight)):
+        raise UserError(f"trainer.stop_weight must be a finite number > 0, got {cfg.stop_weight}")
 
 
 def episode_summary(episodes: Aggregate, prefix: str) -> dict[str, float]:
@@ -348,6 +360,12 @@ class Learner:
         self.aux_tasks = {n: t.to(self.device) for n, t in ctx.aux_tasks.items()}
         self.rl_weight = float(cfg.get("rl_weight", 0.0))
         self.rl_gamma = float(cfg.get("rl_gamma", 1.0))
+        self.stop_weight = float(cfg.stop_weight)
+        names = list(ctx.benchmark.action_names)
+        if self.stop_weight != 1.0 and "STOP" not in names:
+            raise UserError(f"trainer.stop_weight={self.stop_weight} needs a STOP action; the benchmark "
+                            f"{ctx.benchmark.name} has {names}")
+        self.stop_action = names.index("STOP") if "STOP" in names else -1
         self.critic = Critic(int(self.policy.belief_size)).to(self.device) if self.rl_weight > 0 else None
         critics = [self.critic] if self.critic is not None else []
         self.optimizer = adam([self.policy, *self.aux_tasks.values(), *critics], float(cfg.lr), name)
@@ -413,6 +431,8 @@ class Learner:
         kwargs = {"valid": batch.valid} if self._pass_valid else {}
         out = model.sequence(batch.obs, instruction, batch.prev_actions(), batch.not_done, **kwargs)
         weights = inflection_weights(batch.expert_actions, batch.valid, float(self.cfg.inflection_weight))
+        if self.stop_weight != 1.0:
+            weights = weights * stop_weights(batch.expert_actions, self.stop_action, self.stop_weight)
         task_loss = imitation_loss(out.logits, batch.expert_actions, weights)
         total = task_loss
         logs = {"loss/task": float(task_loss.detach())}
@@ -533,7 +553,7 @@ class Learner:
 
 class ImitationTrainer:
     def __init__(self, cfg: Any) -> None:
-        check_detour(cfg)
+        check_config(cfg)
         self.cfg = cfg
 
     def fit(self, ctx: TrainContext) -> None:
