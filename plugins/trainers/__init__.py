@@ -58,8 +58,8 @@ class DaggerConfig:
     lr: float = 1e-3
     lr_schedule: str = "constant"  # as imitation's
     inflection_weight: float = 3.2
-    # as imitation's. 3 shortened the paths and raised val_unseen nDTW at seeds 2 and 4, while
-    # val_seen nDTW fell (docs/agents.md, "The STOP label weighted")
+    # as imitation's. 3 gave val_unseen SR 0.556 and nDTW 0.490 over six seeds, against the
+    # default's 0.518 and 0.460, in the same time (docs/agents.md, "The STOP label weighted")
     stop_weight: float = 1.0
     grad_clip: float = 0.0
     # eight environments in the trainer's process: the policy acts on their frames as one batch, so
