@@ -361,11 +361,13 @@ class Learner:
         self.rl_weight = float(cfg.get("rl_weight", 0.0))
         self.rl_gamma = float(cfg.get("rl_gamma", 1.0))
         self.stop_weight = float(cfg.stop_weight)
-        names = list(ctx.benchmark.action_names)
-        if self.stop_weight != 1.0 and "STOP" not in names:
-            raise UserError(f"trainer.stop_weight={self.stop_weight} needs a STOP action; the benchmark "
-                            f"{ctx.benchmark.name} has {names}")
-        self.stop_action = names.index("STOP") if "STOP" in names else -1
+        self.stop_action: int | None = None  # the action whose labels stop_weight weighs, if it is not 1
+        if self.stop_weight != 1.0:
+            names = list(ctx.benchmark.action_names)
+            if "STOP" not in names:
+                raise UserError(f"trainer.stop_weight={self.stop_weight} needs a STOP action; the benchmark "
+                                f"{ctx.benchmark.name} has {names}")
+            self.stop_action = names.index("STOP")
         self.critic = Critic(int(self.policy.belief_size)).to(self.device) if self.rl_weight > 0 else None
         critics = [self.critic] if self.critic is not None else []
         self.optimizer = adam([self.policy, *self.aux_tasks.values(), *critics], float(cfg.lr), name)
@@ -431,7 +433,7 @@ class Learner:
         kwargs = {"valid": batch.valid} if self._pass_valid else {}
         out = model.sequence(batch.obs, instruction, batch.prev_actions(), batch.not_done, **kwargs)
         weights = inflection_weights(batch.expert_actions, batch.valid, float(self.cfg.inflection_weight))
-        if self.stop_weight != 1.0:
+        if self.stop_action is not None:
             weights = weights * stop_weights(batch.expert_actions, self.stop_action, self.stop_weight)
         task_loss = imitation_loss(out.logits, batch.expert_actions, weights)
         total = task_loss
