@@ -46,6 +46,9 @@ eval:
   # docs/agents.md, "Stopping when circling".
   stop_when_circling: null
   circling_radius: 1.0
+  # Not VLN-CE's: added to the STOP logit before decoding, STOP's odds times e^stop_bias (a
+  # lost agent stops sooner, paths shorten); 0 = off (vln.evaluation.stop_bias)
+  stop_bias: 0.0
   max_episodes: null
 
 # --- scale-out (vln.distributed, vln.preemption; owned by the scale-out developer) ---

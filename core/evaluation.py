@@ -12,6 +12,7 @@ or repeated an episode would otherwise bias the means silently.
 from __future__ import annotations
 
 import json
+import math
 import multiprocessing
 import queue as queues
 from collections.abc import Callable, Sequence
@@ -34,13 +35,14 @@ from vln.seeding import seed_everything
 
 def evaluate(policy: Any, benchmark: Any, split: str, *, num_envs: int = 1, async_envs: bool = True,
              deterministic: bool = True, circling: CirclingStop | None = None,
-             max_episodes: int | None = None, seed: int = 0, stop_checks: int = 0,
-             save: Callable[[], Any] | None = None, bar: Any = None
+             logit_bias: torch.Tensor | None = None, max_episodes: int | None = None, seed: int = 0,
+             stop_checks: int = 0, save: Callable[[], Any] | None = None, bar: Any = None
              ) -> tuple[dict[str, float], list[dict[str, Any]]]:
     """Aggregate metrics (mean of each, ``vln.metrics.summarize``) and records in split order.
 
     Sampled decoding (``deterministic=False``) draws from a generator seeded with ``seed``, so it
     repeats too. ``circling``: STOP once the agent circles (``vln.circling``, ``eval.stop_when_circling``).
+    ``logit_bias``: added to the policy's logits before decoding (:func:`stop_bias`).
     Records: episode_id, instruction_id, metrics, path, steps.
 
     After each of the first ``stop_checks`` episodes a stop signal ends the run
@@ -72,7 +74,7 @@ def evaluate(policy: Any, benchmark: Any, split: str, *, num_envs: int = 1, asyn
         with nullcontext(bar) if bar is not None else progress(total, f"eval {split}") as bar:
             for i, k, episode in run_episodes(policy, envs, quotas, deterministic=deterministic,
                                               generator=generator, seed=seed, keep_obs=False,
-                                              circling=circling,
+                                              circling=circling, logit_bias=logit_bias,
                                               deck=iter(range(num_envs, total)) if dealing else None):
                 info = episode.infos[0]
                 index = int(info.get(DEALT_KEY, i + k * num_envs))
@@ -100,6 +102,28 @@ def evaluate(policy: Any, benchmark: Any, split: str, *, num_envs: int = 1, asyn
         policy.train(was_training)
     done = [r for r in records if r is not None]
     return summarize(r["metrics"] for r in done), done
+
+
+def stop_bias(value: float, action_names: Sequence[str]) -> torch.Tensor | None:
+    """``eval.stop_bias`` as logits' offsets: ``value`` on STOP, 0 elsewhere; None at 0.
+
+    Not VLN-CE's. Imitation teaches one STOP among some forty steps of an episode, and an agent
+    off the expert's states stops too late: the default's paths are twice the routes, and nDTW
+    counts every metre. ``value`` multiplies STOP's odds by e^value at every step, what weighing
+    the STOP labels by e^value in training (``trainer.stop_weight``) does to a fitted policy's
+    odds, but chosen on a trained checkpoint by ``vln eval`` rather than by another training run.
+    """
+    value = float(value)
+    if not math.isfinite(value):
+        raise UserError(f"eval.stop_bias must be a finite number, got {value}")
+    if value == 0.0:
+        return None
+    names = list(action_names)
+    if "STOP" not in names:
+        raise UserError(f"eval.stop_bias needs a STOP action; the benchmark has {names}")
+    bias = torch.zeros(len(names))
+    bias[names.index("STOP")] = value
+    return bias
 
 
 def _count(available: int, max_episodes: int | None) -> int:

@@ -119,7 +119,7 @@ def _run(cfg: DictConfig, run_dir: Path, logger: MultiLogger) -> dict[str, Any]:
     import torch
 
     from vln import circling
-    from vln.evaluation import evaluate_splits, write_rxr_predictions
+    from vln.evaluation import evaluate_splits, stop_bias, write_rxr_predictions
 
     seed_everything(int(cfg.seed))
     if cfg.get("num_threads"):
@@ -167,7 +167,8 @@ def _run(cfg: DictConfig, run_dir: Path, logger: MultiLogger) -> dict[str, Any]:
     policy.eval()
     options = {"num_envs": int(cfg.eval.num_envs), "async_envs": bool(cfg.eval.async_envs),
                "deterministic": bool(cfg.eval.deterministic), "max_episodes": cfg.eval.get("max_episodes"),
-               "circling": circling.from_config(cfg.eval, benchmark)}
+               "circling": circling.from_config(cfg.eval, benchmark),
+               "logit_bias": stop_bias(cfg.eval.stop_bias, benchmark.action_names)}
     outcomes = evaluate_splits(policy, benchmark, splits, processes=int(cfg.eval.get("processes") or 1),
                                seed=int(cfg.seed), **options)
     for split, (aggregate, records) in zip(splits, outcomes, strict=True):

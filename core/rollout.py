@@ -460,8 +460,8 @@ def run_episodes(policy: Any, envs: gymnasium.vector.VectorEnv, quotas: Sequence
                  seed: int | None = None, keep_obs: bool = True, keep_step_infos: bool = False,
                  encode_obs: Callable[[dict[str, torch.Tensor]], dict[str, torch.Tensor]] | None = None,
                  detour: float = 0.0, detours: Sequence[Sequence[int]] = (),
-                 circling: CirclingStop | None = None, deck: Iterator[int] | None = None
-                 ) -> Iterator[tuple[int, int, Rollout]]:
+                 circling: CirclingStop | None = None, deck: Iterator[int] | None = None,
+                 logit_bias: torch.Tensor | None = None) -> Iterator[tuple[int, int, Rollout]]:
     """Play ``quotas[i]`` episodes on sub-environment i; yield ``(i, k, episode)`` as each k-th ends.
 
     ``deck`` (sub-environments that reset by hand, ``AutoresetMode.DISABLED``, and play
@@ -487,7 +487,8 @@ def run_episodes(policy: Any, envs: gymnasium.vector.VectorEnv, quotas: Sequence
     back. Episodes record what was executed.
 
     ``circling`` (evaluation's ``eval.stop_when_circling``) makes the policy's action STOP once
-    the odometry of the executed actions says it is circling (``vln.circling``).
+    the odometry of the executed actions says it is circling (``vln.circling``). ``logit_bias``
+    (num_actions,) is added to the policy's logits before decoding (``eval.stop_bias``).
     """
     N = envs.num_envs
     if len(quotas) != N:
@@ -559,6 +560,8 @@ def run_episodes(policy: Any, envs: gymnasium.vector.VectorEnv, quotas: Sequence
             with torch.no_grad():
                 out = policy.step(obs_t, instruction, state, prev_action, not_done)
             state, logits = out.state, out.logits
+            if logit_bias is not None:
+                logits = logits + logit_bias.to(logits)
             if circling is not None:
                 odometry, circles = circling.update(odometry, prev_action, obs_t.get("blocked"), not_done)
                 logits = circling.apply(logits, circles)
