@@ -58,3 +58,14 @@ def test_baselines_evaluate_without_training(tiny_plugin, tmp_path, policy):
     record = run(_compose([*TINY, f"policy={policy}", "train=false"]), tmp_path)
     sr = record["splits"]["val"]["sr"]
     assert sr == 1.0 if policy == "oracle" else sr < 0.2
+
+
+def test_the_stop_bias_reaches_the_run_s_evaluation(tiny_plugin, tmp_path):
+    from vln.experiment import run
+
+    steps = {}
+    for bias in (0, 100):
+        out = tmp_path / str(bias)
+        run(_compose([*TINY, "policy=random", "train=false", f"eval.stop_bias={bias}"]), out)
+        steps[bias] = [json.loads(x)["steps"] for x in (out / "episodes.jsonl").read_text().splitlines()]
+    assert max(steps[0]) > 1 and steps[100] == [1] * 12  # STOP drawn at the first step, every episode

@@ -12,4 +12,5 @@ epochs: 4
 batch_size: 5
 lr: 2.5e-4
 inflection_weight: 3.2
+stop_weight: 1.0  # VLN-CE's: the STOP labels weigh as the others
 detour: 0.0  # VLN-CE's rounds have no detours

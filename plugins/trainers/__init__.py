@@ -58,9 +58,10 @@ class DaggerConfig:
     lr: float = 1e-3
     lr_schedule: str = "constant"  # as imitation's
     inflection_weight: float = 3.2
-    # as imitation's. 3 gave val_unseen SR 0.556 and nDTW 0.490 over six seeds, against the
-    # default's 0.518 and 0.460, in the same time (docs/agents.md, "The STOP label weighted")
-    stop_weight: float = 1.0
+    # as imitation's; VLN-CE's is 1 (trainer=dagger_r2r). 3: over seeds 0-8 val_unseen SR 0.551 and
+    # nDTW 0.500 against 1's 0.510 and 0.464, val_seen's both up too, in the same time (docs/agents.md,
+    # "The STOP label weighted" and "The STOP weight over nine seeds")
+    stop_weight: float = 3.0
     grad_clip: float = 0.0
     # eight environments in the trainer's process: the policy acts on their frames as one batch, so
     # the β = 0.5 round takes half the time (benchmarks/README.md, "Collection")
