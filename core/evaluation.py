@@ -109,9 +109,9 @@ def stop_bias(value: float, action_names: Sequence[str]) -> torch.Tensor | None:
 
     Not VLN-CE's. Imitation teaches one STOP among some forty steps of an episode, and an agent
     off the expert's states stops too late: the default's paths are twice the routes, and nDTW
-    counts every metre. ``value`` multiplies STOP's odds by e^value at every step, what weighing
-    the STOP labels by e^value in training (``trainer.stop_weight``) does to a fitted policy's
-    odds, but chosen on a trained checkpoint by ``vln eval`` rather than by another training run.
+    counts every metre. ``value`` multiplies STOP's odds by e^value at every step, about what
+    weighing the STOP labels by e^value in training (``trainer.stop_weight``) does to a fitted
+    policy's odds, but chosen on a trained checkpoint by ``vln eval`` rather than by a training run.
     """
     value = float(value)
     if not math.isfinite(value):

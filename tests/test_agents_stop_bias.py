@@ -38,14 +38,12 @@ def test_the_bias_stops_the_agent_sooner_and_zero_changes_nothing():
     benchmark = TinyNav(val=4, max_steps=30)
     policy = _Hesitant()
     _, plain = evaluate(policy, benchmark, "val", num_envs=2, async_envs=False)
-    _, unbiased = evaluate(policy, benchmark, "val", num_envs=2, async_envs=False,
-                           logit_bias=stop_bias(0.0, ACTIONS))
     _, biased = evaluate(policy, benchmark, "val", num_envs=2, async_envs=False,
                          logit_bias=stop_bias(0.3, ACTIONS))
     # STOP overtakes forward at step 5 (0.55 + 0.5 > 1), with the bias at step 2 (0.55 + 0.2 + 0.3)
-    assert [r["steps"] for r in plain] == [6] * 4 == [r["steps"] for r in unbiased]
+    assert [r["steps"] for r in plain] == [6] * 4
     assert [r["steps"] for r in biased] == [3] * 4
-    assert stop_bias(0.0, ACTIONS) is None
+    assert stop_bias(0.0, ACTIONS) is None  # evaluated as without a bias
     assert stop_bias(-1.5, ACTIONS).tolist() == [-1.5, 0.0, 0.0, 0.0]
 
 
