@@ -26,6 +26,7 @@ from gymnasium.vector import AutoresetMode
 from vln import distributed, preemption
 from vln.circling import CirclingStop
 from vln.errors import UserError
+from vln.interfaces import stop_action
 from vln.io import atomic_write_text
 from vln.metrics import summarize
 from vln.progress import progress
@@ -118,11 +119,8 @@ def stop_bias(value: float, action_names: Sequence[str]) -> torch.Tensor | None:
         raise UserError(f"eval.stop_bias must be a finite number, got {value}")
     if value == 0.0:
         return None
-    names = list(action_names)
-    if "STOP" not in names:
-        raise UserError(f"eval.stop_bias needs a STOP action; the benchmark has {names}")
-    bias = torch.zeros(len(names))
-    bias[names.index("STOP")] = value
+    bias = torch.zeros(len(action_names))
+    bias[stop_action(action_names, "eval.stop_bias")] = value
     return bias
 
 

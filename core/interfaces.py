@@ -27,6 +27,8 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, NamedTuple, Protocol
 
+from vln.errors import UserError
+
 
 class Episode(Protocol):
     """What every benchmark's episodes expose to encoders and trainers."""
@@ -55,6 +57,15 @@ class Benchmark(Protocol):
         split) says so with a class attribute ``plays_episode_index = True``: evaluation then
         deals the split's episodes to whichever sub-environment is free."""
         ...
+
+
+def stop_action(action_names: Sequence[str], needed_by: str) -> int:
+    """The index of STOP in a benchmark's actions, found by name (the blocks world's is 80 of 81),
+    or a one-line error naming what needed it."""
+    names = list(action_names)
+    if "STOP" not in names:
+        raise UserError(f"{needed_by} needs a STOP action; the benchmark has {names}")
+    return names.index("STOP")
 
 
 class InstructionEncoder(Protocol):

@@ -45,7 +45,7 @@ import torch.nn.functional as F
 from vln import distributed, preemption
 from vln.checkpoints import load_weights
 from vln.errors import UserError
-from vln.interfaces import TrainContext
+from vln.interfaces import TrainContext, stop_action
 from vln.io import atomic_write_json
 from vln.plugins.auxtasks import fusion_entropy_coef
 from vln.plugins.auxtasks.objective import aux_objective
@@ -361,13 +361,9 @@ class Learner:
         self.rl_weight = float(cfg.get("rl_weight", 0.0))
         self.rl_gamma = float(cfg.get("rl_gamma", 1.0))
         self.stop_weight = float(cfg.stop_weight)
-        self.stop_action: int | None = None  # the action whose labels stop_weight weighs, if it is not 1
-        if self.stop_weight != 1.0:
-            names = list(ctx.benchmark.action_names)
-            if "STOP" not in names:
-                raise UserError(f"trainer.stop_weight={self.stop_weight} needs a STOP action; the benchmark "
-                                f"{ctx.benchmark.name} has {names}")
-            self.stop_action = names.index("STOP")
+        # the action whose labels stop_weight weighs, if it is not 1
+        self.stop_action = (stop_action(ctx.benchmark.action_names, f"trainer.stop_weight={self.stop_weight}")
+                            if self.stop_weight != 1.0 else None)
         self.critic = Critic(int(self.policy.belief_size)).to(self.device) if self.rl_weight > 0 else None
         critics = [self.critic] if self.critic is not None else []
         self.optimizer = adam([self.policy, *self.aux_tasks.values(), *critics], float(cfg.lr), name)
