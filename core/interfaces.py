@@ -64,7 +64,7 @@ def stop_action(action_names: Sequence[str], needed_by: str) -> int:
     or a one-line error naming what needed it."""
     names = list(action_names)
     if "STOP" not in names:
-        raise UserError(f"{needed_by} needs a STOP action; the benchmark has {names}")
+        raise UserError(f"{needed_by} needs a STOP action; the benchmark has {names} (no STOP)")
     return names.index("STOP")
 
 

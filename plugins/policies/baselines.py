@@ -22,17 +22,14 @@ import torch
 from torch import Tensor, nn
 
 from vln.errors import UserError
-from vln.interfaces import PolicyOutput
+from vln.interfaces import PolicyOutput, stop_action
 from vln.rollout import EXPERT_KEY
 
 NEG = -1e9  # logit of an action that must never be chosen (finite, so softmax has no NaN)
 
 
 def stop_index(benchmark: Any) -> int:
-    names = list(benchmark.action_names)
-    if "STOP" not in names:
-        raise UserError(f"benchmark {benchmark.name} has no STOP action (actions: {names})")
-    return names.index("STOP")
+    return stop_action(benchmark.action_names, f"benchmark {benchmark.name}'s STOP, RANDOM or oracle policy")
 
 
 class _Baseline(nn.Module, ABC):

@@ -37,7 +37,7 @@ from vln import preemption
 from vln.checkpoints import load_weights
 from vln.errors import UserError
 from vln.evaluation import evaluate
-from vln.interfaces import TrainContext
+from vln.interfaces import TrainContext, stop_action
 from vln.metrics import LOWER_IS_BETTER
 from vln.plugins.auxtasks import fusion_entropy_coef
 from vln.plugins.auxtasks.objective import aux_objective
@@ -374,7 +374,7 @@ def supervised_epoch(run: Run, *, tag: int, episodes: int, description: str) -> 
 
     benchmark = run.ctx.benchmark
     names = list(benchmark.action_names)
-    stop = names.index("STOP")
+    stop = stop_action(names, "trainer=supervised")
     teacher = OraclePolicy(len(names), stop)
     stop_weight = float(run.cfg.stop_weight)
     # steps of a Markov policy (no recurrent state, no aux task reading whole episodes) may be mixed
